@@ -1,3 +1,11 @@
 //! delayguard: the delay-aware safety sidecar (paper: Kalaria, Lin, Dolan).
 //!
 //! See `docs/architecture.md` for the module map.
+
+pub mod clock;
+pub mod plan_buffer;
+pub mod policy;
+pub mod shift;
+pub mod rollout;
+pub mod step_response_qp;
+pub mod watchdog;

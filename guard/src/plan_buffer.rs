@@ -1,0 +1,413 @@
+//! The time-stamped command buffer between the planner and the pre-compensator (paper,
+//! "Delay-aware robust tube MPC": the buffer `B` filled "from time t + t̂_c to t + t̂_c + t_h as
+//! ū_[t + t̂_c + k Δt, t + t̂_c + (k+1) Δt] = ū_k").
+//!
+//! A plan made from the state at `t` fills the slots `[t + t̂_c + (k-1) dt, t + t̂_c + k dt)`,
+//! `k = 1..N`. Writing a plan replaces everything from its start onwards and keeps what lies
+//! before as history (the shift integrates through the commands already sent). A plan that is
+//! written after its first slot has started is *late*: it overwrites only the part still in the
+//! future, never the past the actuator has already been sent, and it is counted.
+//!
+//! After the end of the last plan (the end of the safe buffer) the buffer answers with the
+//! minimum-risk command: the steering of the last slot held, braking at the configured rate
+//! (issue 5, "play out the rest of the safe buffer, then brake to a stop with the steering held
+//! on the last safe plan"). So if the planner stops writing, for any reason, the
+//! pre-compensator brings the car to a stop by itself.
+//!
+//! Storage is a vector of fixed capacity allocated once; writing never allocates.
+
+use ipc_schema::CommandSource;
+
+/// One command of a plan, as handed to [`PlanBuffer::write_plan`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlanCommand {
+    pub steering_rad: f64,
+    pub accel_mps2: f64,
+    /// The speed the plan predicts during this slot (the envelope's friction limit uses it).
+    pub speed_mps: f64,
+}
+
+/// A buffer slot: a command valid over `[start_ns, end_ns)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Slot {
+    pub start_ns: u64,
+    pub end_ns: u64,
+    pub command: PlanCommand,
+    pub source: CommandSource,
+}
+
+/// The command the buffer holds for a time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BufferedCommand {
+    pub steering_rad: f64,
+    pub accel_mps2: f64,
+    /// Predicted speed of the slot (for the minimum-risk command: that of the last slot).
+    pub speed_mps: f64,
+    /// Start of the slot this command belongs to (for the minimum-risk command: the end of the
+    /// safe buffer).
+    pub valid_from_ns: u64,
+    pub source: CommandSource,
+}
+
+/// What a [`PlanBuffer::write_plan`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct WriteOutcome {
+    /// The plan's first slot had already started when it was written.
+    pub late: bool,
+    /// Slots (or parts of slots) written.
+    pub slots_written: usize,
+    /// Slots of the plan skipped because they lay wholly in the past.
+    pub slots_skipped: usize,
+}
+
+/// Why a plan could not be written.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BufferError {
+    #[error("slot length must be positive")]
+    ZeroSlot,
+    #[error("plan has non-finite command in slot {0}")]
+    NonFinite(usize),
+}
+
+/// The plan buffer. See the module docs.
+#[derive(Debug, Clone)]
+pub struct PlanBuffer {
+    slots: Vec<Slot>,
+    capacity: usize,
+    history_ns: u64,
+    mrm_decel_mps2: f64,
+    late_plans: u64,
+    plans_written: u64,
+}
+
+impl PlanBuffer {
+    /// A buffer holding at most `capacity` slots, keeping `history_ns` of past slots (the shift
+    /// needs at least `t_a` plus the state age), braking at `mrm_decel_mps2` (> 0) after the end.
+    pub fn new(capacity: usize, history_ns: u64, mrm_decel_mps2: f64) -> Self {
+        let capacity = capacity.max(1);
+        Self {
+            slots: Vec::with_capacity(capacity),
+            capacity,
+            history_ns,
+            mrm_decel_mps2: mrm_decel_mps2.abs(),
+            late_plans: 0,
+            plans_written: 0,
+        }
+    }
+
+    /// Writes a plan whose slot `k` (0-based) is `[first_start_ns + k dt, first_start_ns + (k+1) dt)`,
+    /// at time `now_ns`. Past parts are never overwritten; see the module docs.
+    pub fn write_plan(
+        &mut self,
+        first_start_ns: u64,
+        dt_ns: u64,
+        commands: &[PlanCommand],
+        source: CommandSource,
+        now_ns: u64,
+    ) -> Result<WriteOutcome, BufferError> {
+        if dt_ns == 0 {
+            return Err(BufferError::ZeroSlot);
+        }
+        if let Some(i) = commands
+            .iter()
+            .position(|c| !(c.steering_rad.is_finite() && c.accel_mps2.is_finite()))
+        {
+            return Err(BufferError::NonFinite(i));
+        }
+        let late = first_start_ns < now_ns;
+        let cut_ns = first_start_ns.max(now_ns);
+        self.prune(now_ns);
+
+        // Drop what the plan replaces; cut a slot that straddles the plan's start.
+        let keep = self.slots.partition_point(|s| s.start_ns < cut_ns);
+        self.slots.truncate(keep);
+        if let Some(last) = self.slots.last_mut() {
+            last.end_ns = last.end_ns.min(cut_ns);
+        }
+
+        let mut out = WriteOutcome {
+            late,
+            ..Default::default()
+        };
+        for (k, c) in commands.iter().enumerate() {
+            let start = first_start_ns.saturating_add(dt_ns.saturating_mul(k as u64));
+            let end = start.saturating_add(dt_ns);
+            if end <= cut_ns {
+                out.slots_skipped += 1;
+                continue;
+            }
+            if self.slots.len() == self.capacity {
+                if self.slots.first().is_some_and(|s| s.end_ns <= cut_ns) {
+                    // Give up the oldest history before any of the new plan.
+                    self.slots.remove(0);
+                } else {
+                    break;
+                }
+            }
+            self.slots.push(Slot {
+                start_ns: start.max(cut_ns),
+                end_ns: end,
+                command: *c,
+                source,
+            });
+            out.slots_written += 1;
+        }
+        if late {
+            self.late_plans += 1;
+        }
+        self.plans_written += 1;
+        Ok(out)
+    }
+
+    /// The command for time `t_ns`: the slot containing it, the minimum-risk command after the
+    /// end of the safe buffer (or in a gap between plans), `None` before any slot.
+    pub fn command_at(&self, t_ns: u64) -> Option<BufferedCommand> {
+        let i = self.slots.partition_point(|s| s.start_ns <= t_ns);
+        let s = self.slots.get(i.checked_sub(1)?)?;
+        Some(if t_ns < s.end_ns {
+            BufferedCommand {
+                steering_rad: s.command.steering_rad,
+                accel_mps2: s.command.accel_mps2,
+                speed_mps: s.command.speed_mps,
+                valid_from_ns: s.start_ns,
+                source: s.source,
+            }
+        } else {
+            self.minimum_risk_after(s)
+        })
+    }
+
+    /// Start of the next change of command after `t_ns` (a slot boundary), if any is buffered.
+    /// After the end of the safe buffer the command stays the minimum-risk one: `None`.
+    pub fn next_change_after(&self, t_ns: u64) -> Option<u64> {
+        let i = self.slots.partition_point(|s| s.start_ns <= t_ns);
+        match i.checked_sub(1).and_then(|j| self.slots.get(j)) {
+            Some(s) if t_ns < s.end_ns => Some(s.end_ns),
+            // In a gap (minimum-risk) or before all slots: the next slot's start.
+            _ => self.slots.get(i).map(|s| s.start_ns),
+        }
+    }
+
+    /// End of the safe buffer: the end of the last planned slot.
+    pub fn safe_end_ns(&self) -> Option<u64> {
+        self.slots.last().map(|s| s.end_ns)
+    }
+
+    /// Plans that were written after their first slot had started.
+    pub fn late_plans(&self) -> u64 {
+        self.late_plans
+    }
+
+    pub fn plans_written(&self) -> u64 {
+        self.plans_written
+    }
+
+    /// Slots currently held (history and future).
+    pub fn slots(&self) -> &[Slot] {
+        &self.slots
+    }
+
+    pub fn mrm_decel_mps2(&self) -> f64 {
+        self.mrm_decel_mps2
+    }
+
+    fn minimum_risk_after(&self, s: &Slot) -> BufferedCommand {
+        BufferedCommand {
+            steering_rad: s.command.steering_rad,
+            accel_mps2: -self.mrm_decel_mps2,
+            speed_mps: s.command.speed_mps,
+            valid_from_ns: s.end_ns,
+            source: CommandSource::MinimumRisk,
+        }
+    }
+
+    fn prune(&mut self, now_ns: u64) {
+        let horizon = now_ns.saturating_sub(self.history_ns);
+        // Keep the last slot even if old: it defines the minimum-risk steering.
+        let n = self.slots.partition_point(|s| s.end_ns <= horizon);
+        let n = n.min(self.slots.len().saturating_sub(1));
+        if n > 0 {
+            self.slots.drain(..n);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: u64 = 40;
+
+    fn plan(vals: &[f64]) -> Vec<PlanCommand> {
+        vals.iter()
+            .map(|&v| PlanCommand {
+                steering_rad: v,
+                accel_mps2: 1.0,
+                speed_mps: 10.0,
+            })
+            .collect()
+    }
+
+    fn steer(b: &PlanBuffer, t: u64) -> f64 {
+        b.command_at(t).unwrap().steering_rad
+    }
+
+    #[test]
+    fn slots_cover_the_plan_in_order() {
+        let mut b = PlanBuffer::new(64, 1_000, 4.0);
+        assert!(b.command_at(0).is_none());
+        let o = b
+            .write_plan(100, DT, &plan(&[1.0, 2.0, 3.0]), CommandSource::Primary, 50)
+            .unwrap();
+        assert_eq!(
+            o,
+            WriteOutcome {
+                late: false,
+                slots_written: 3,
+                slots_skipped: 0
+            }
+        );
+        assert!(b.command_at(99).is_none());
+        assert_eq!(steer(&b, 100), 1.0);
+        assert_eq!(steer(&b, 139), 1.0);
+        assert_eq!(steer(&b, 140), 2.0);
+        assert_eq!(steer(&b, 219), 3.0);
+        assert_eq!(b.command_at(140).unwrap().valid_from_ns, 140);
+        assert_eq!(b.safe_end_ns(), Some(220));
+        assert_eq!(b.next_change_after(100), Some(140));
+        assert_eq!(b.next_change_after(220), None);
+    }
+
+    #[test]
+    fn after_the_end_it_brakes_with_the_steering_held() {
+        let mut b = PlanBuffer::new(64, 1_000, 4.0);
+        b.write_plan(0, DT, &plan(&[0.1, 0.2]), CommandSource::Primary, 0)
+            .unwrap();
+        let c = b.command_at(10_000).unwrap();
+        assert_eq!(c.steering_rad, 0.2);
+        assert_eq!(c.accel_mps2, -4.0);
+        assert_eq!(c.source, CommandSource::MinimumRisk);
+        assert_eq!(c.valid_from_ns, 80);
+    }
+
+    #[test]
+    fn an_on_time_plan_replaces_the_future_and_keeps_the_past() {
+        let mut b = PlanBuffer::new(64, 1_000, 4.0);
+        b.write_plan(
+            0,
+            DT,
+            &plan(&[1.0, 2.0, 3.0, 4.0]),
+            CommandSource::Primary,
+            0,
+        )
+        .unwrap();
+        // New plan starting mid-slot at 60 (written at 50, on time).
+        let o = b
+            .write_plan(60, DT, &plan(&[10.0, 20.0]), CommandSource::Backup, 50)
+            .unwrap();
+        assert!(!o.late);
+        assert_eq!(steer(&b, 10), 1.0);
+        assert_eq!(steer(&b, 59), 2.0);
+        assert_eq!(steer(&b, 60), 10.0);
+        assert_eq!(b.command_at(60).unwrap().source, CommandSource::Backup);
+        assert_eq!(steer(&b, 100), 20.0);
+        assert_eq!(b.safe_end_ns(), Some(140));
+        assert_eq!(b.late_plans(), 0);
+    }
+
+    #[test]
+    fn a_late_plan_overwrites_only_the_future_and_is_counted() {
+        let mut b = PlanBuffer::new(64, 1_000, 4.0);
+        b.write_plan(
+            0,
+            DT,
+            &plan(&[1.0, 2.0, 3.0, 4.0]),
+            CommandSource::Primary,
+            0,
+        )
+        .unwrap();
+        // The new plan's first slot [40, 80) started at 40; it arrives at 90.
+        let o = b
+            .write_plan(
+                40,
+                DT,
+                &plan(&[10.0, 20.0, 30.0]),
+                CommandSource::Primary,
+                90,
+            )
+            .unwrap();
+        assert!(o.late);
+        assert_eq!(o.slots_skipped, 1);
+        assert_eq!(o.slots_written, 2);
+        // Before the arrival the old plan stays (it was already sent).
+        assert_eq!(steer(&b, 50), 2.0);
+        assert_eq!(steer(&b, 89), 3.0);
+        // From the arrival on, the new plan's slot for that time.
+        assert_eq!(steer(&b, 90), 20.0);
+        assert_eq!(b.command_at(90).unwrap().valid_from_ns, 90);
+        assert_eq!(steer(&b, 120), 30.0);
+        assert_eq!(b.late_plans(), 1);
+        assert_eq!(b.plans_written(), 2);
+    }
+
+    #[test]
+    fn a_gap_between_plans_is_minimum_risk() {
+        let mut b = PlanBuffer::new(64, 1_000, 3.0);
+        b.write_plan(0, DT, &plan(&[0.5]), CommandSource::Primary, 0)
+            .unwrap();
+        b.write_plan(100, DT, &plan(&[0.7]), CommandSource::Primary, 100)
+            .unwrap();
+        let gap = b.command_at(60).unwrap();
+        assert_eq!(gap.source, CommandSource::MinimumRisk);
+        assert_eq!(gap.steering_rad, 0.5);
+        assert_eq!(b.next_change_after(60), Some(100));
+        assert_eq!(steer(&b, 100), 0.7);
+    }
+
+    #[test]
+    fn history_is_pruned_and_capacity_is_never_exceeded() {
+        let mut b = PlanBuffer::new(10, 100, 4.0);
+        let cap_before = b.slots.capacity();
+        for cycle in 0..1_000u64 {
+            let t = cycle * DT;
+            b.write_plan(t + 10, DT, &plan(&[1.0; 8]), CommandSource::Primary, t)
+                .unwrap();
+            assert!(b.slots().len() <= 10);
+            assert!(b.slots().windows(2).all(|w| w[0].end_ns <= w[1].start_ns));
+        }
+        assert_eq!(b.slots.capacity(), cap_before, "no reallocation");
+        // The newest plan is complete.
+        assert_eq!(b.safe_end_ns(), Some(999 * DT + 10 + 8 * DT));
+    }
+
+    #[test]
+    fn a_plan_longer_than_the_capacity_is_truncated_not_wrapped() {
+        let mut b = PlanBuffer::new(3, 0, 4.0);
+        let o = b
+            .write_plan(
+                0,
+                DT,
+                &plan(&[1.0, 2.0, 3.0, 4.0, 5.0]),
+                CommandSource::Primary,
+                0,
+            )
+            .unwrap();
+        assert_eq!(o.slots_written, 3);
+        assert_eq!(b.safe_end_ns(), Some(120));
+    }
+
+    #[test]
+    fn bad_plans_are_refused_and_change_nothing() {
+        let mut b = PlanBuffer::new(8, 0, 4.0);
+        assert_eq!(
+            b.write_plan(0, 0, &plan(&[1.0]), CommandSource::Primary, 0),
+            Err(BufferError::ZeroSlot)
+        );
+        assert_eq!(
+            b.write_plan(0, DT, &plan(&[1.0, f64::NAN]), CommandSource::Primary, 0),
+            Err(BufferError::NonFinite(1))
+        );
+        assert!(b.command_at(0).is_none());
+        assert_eq!(b.plans_written(), 0);
+    }
+}

@@ -1,0 +1,753 @@
+//! The Plan-B actuator-dynamics compensator (paper, "Controller Plan B", Eq. 5): a QP that picks
+//! steering commands `U = {u_1..u_N}` whose lagged response tracks the policy's rollout `Û`.
+//!
+//! Eq. (5):
+//!
+//! ```text
+//! min_U  Σ_{k=1..N}  Q_ac (û_k - (u_0 + Σ_{i=1..k} (u_i - u_{i-1}) r_{k-i+1}))^2  +  R_ac u_k^2
+//! s.t.   u_0 = u_start,
+//! ```
+//!
+//! with the unit step response `r_i = 1 - e^{-K i dt}` of the steering actuator. Added here
+//! (beyond the paper's Eq. 5): `|u_i| <= δ_max` and `|u_i - u_{i-1}| <= rate_max dt` for
+//! `i = 2..N`, and `|u_1 - u_prev| <= rate_max dt` against the command the actuator is given just
+//! before this plan's first slot (`u_prev`: the steering-rate bound is a bound on the forwarded
+//! command sequence, which the safety envelope checks too; `u_start` is the *actual* steering,
+//! so it stays the objective's `u_0` as in the paper, and `u_prev` falls back to it when there
+//! is no previous command).
+//!
+//! # As a QP
+//!
+//! Collecting terms, the predicted actual steering is `y = G u + g u_0` with
+//! `G[k][j] = r_{k-j+1} - r_{k-j}` (`j <= k`, `r_0 = 0`) and `g_k = 1 - r_k`; this is the exact
+//! discrete first-order lag, `y_k = e^{-K dt} y_{k-1} + (1 - e^{-K dt}) u_k`. The cost is
+//! `Q_ac |G u + g u_0 - û|^2 + R_ac |u|^2`, i.e. clarabel's `½ uᵀ P u + qᵀ u` with
+//! `P = 2 (Q_ac GᵀG + R_ac I)` and `q = 2 Q_ac Gᵀ (g u_0 - û)`. The bounds are `4N` rows of a
+//! nonnegative cone.
+//!
+//! # Solver reuse
+//!
+//! The solver is set up once (presolve and zero-dropping off, so clarabel accepts data updates).
+//! Per cycle only `q` (from `û` and `u_start`) and `b` (from `u_prev`) change, written with
+//! clarabel's `update_q` / `update_b`; `P` is rewritten with `update_P` only when `Q_ac`, `R_ac`
+//! or `K` change. `A` never changes. If the solver does not reach a solution the caller gets
+//! [`StepResponseQp::feasible_fallback`]: `û` clipped into the bounds step by step.
+
+// Matrix code: index loops mirror the sums of Eq. (5).
+#![allow(clippy::needless_range_loop)]
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
+
+use crate::rollout::MAX_HORIZON;
+
+/// Parameters of the Plan-B QP.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QpParams {
+    /// Horizon `N` (1..=[`MAX_HORIZON`]).
+    pub horizon: usize,
+    /// Slot length `dt`, seconds.
+    pub dt_s: f64,
+    /// Steering actuator `K_δ` of the guard's model, 1/s.
+    pub k_delta_per_s: f64,
+    /// Tracking weight `Q_ac` (> 0).
+    pub q_ac: f64,
+    /// Effort weight `R_ac` (>= 0).
+    pub r_ac: f64,
+    /// `δ_max`, radians (> 0).
+    pub steering_max_rad: f64,
+    /// Steering-rate bound, rad/s (> 0).
+    pub rate_max_radps: f64,
+}
+
+/// An invalid QP parameter.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum QpError {
+    #[error("QP parameter {field} = {value} is out of range: {why}")]
+    Param {
+        field: &'static str,
+        value: f64,
+        why: &'static str,
+    },
+    #[error("clarabel refused the problem: {0}")]
+    Setup(String),
+    #[error("reference has {got} values, the horizon is {want}")]
+    ReferenceLength { got: usize, want: usize },
+}
+
+/// Outcome of one solve.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpStatus {
+    Solved,
+    /// Reduced accuracy, still used.
+    AlmostSolved,
+    /// No usable solution; the fallback was returned.
+    Failed,
+}
+
+/// What a solve did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QpReport {
+    pub status: QpStatus,
+    pub iterations: u32,
+    /// Wall time inside clarabel's solve, as clarabel measures it (seconds).
+    pub solve_time_s: f64,
+    /// The Eq. (5) cost of the returned `u`.
+    pub cost: f64,
+}
+
+impl QpParams {
+    pub fn validate(&self) -> Result<(), QpError> {
+        let bad = |field, value: f64, why| Err(QpError::Param { field, value, why });
+        if self.horizon == 0 || self.horizon > MAX_HORIZON {
+            return bad("horizon", self.horizon as f64, "must be 1..=64");
+        }
+        let positive = [
+            ("dt_s", self.dt_s),
+            ("k_delta_per_s", self.k_delta_per_s),
+            ("q_ac", self.q_ac),
+            ("steering_max_rad", self.steering_max_rad),
+            ("rate_max_radps", self.rate_max_radps),
+        ];
+        for (f, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(f, v, "must be finite and positive");
+            }
+        }
+        if !(self.r_ac.is_finite() && self.r_ac >= 0.0) {
+            return bad("r_ac", self.r_ac, "must be finite and non-negative");
+        }
+        Ok(())
+    }
+
+    /// `r_i = 1 - e^{-K i dt}`, `i = 0..=N` (Eq. 5).
+    pub fn step_response(&self, i: usize) -> f64 {
+        1.0 - (-self.k_delta_per_s * i as f64 * self.dt_s).exp()
+    }
+
+    /// Largest command change per slot, `rate_max dt`.
+    pub fn max_step_rad(&self) -> f64 {
+        self.rate_max_radps * self.dt_s
+    }
+}
+
+/// The Plan-B QP with its solver set up once. See the module docs.
+pub struct StepResponseQp {
+    params: QpParams,
+    /// `G` row-major, `N x N`, lower triangular.
+    g_mat: Vec<f64>,
+    /// `g_k = 1 - r_k`, `k = 1..N`.
+    g_free: Vec<f64>,
+    solver: DefaultSolver<f64>,
+    q: Vec<f64>,
+    b: Vec<f64>,
+    p_nz: Vec<f64>,
+    u: Vec<f64>,
+    scratch: Vec<f64>,
+}
+
+impl std::fmt::Debug for StepResponseQp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StepResponseQp")
+            .field("params", &self.params)
+            .finish_non_exhaustive()
+    }
+}
+
+impl StepResponseQp {
+    pub fn new(params: QpParams) -> Result<Self, QpError> {
+        params.validate()?;
+        let n = params.horizon;
+        let mut me_g = vec![0.0; n * n];
+        let mut g_free = vec![0.0; n];
+        fill_g(&params, &mut me_g, &mut g_free);
+        let mut p_nz = vec![0.0; n * (n + 1) / 2];
+        fill_p(&params, &me_g, &mut p_nz);
+        let p = upper_dense_csc(n, p_nz.clone());
+        let a = constraint_matrix(n);
+        let q = vec![0.0; n];
+        let mut b = vec![0.0; 4 * n];
+        fill_b(&params, 0.0, &mut b);
+
+        let settings = DefaultSettings::<f64> {
+            verbose: false,
+            max_iter: 50,
+            presolve_enable: false,
+            input_sparse_dropzeros: false,
+            tol_gap_abs: 1e-7,
+            tol_gap_rel: 1e-7,
+            tol_feas: 1e-7,
+            ..DefaultSettings::default()
+        };
+        let cones = [NonnegativeConeT(4 * n)];
+        let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
+            .map_err(|e| QpError::Setup(format!("{e:?}")))?;
+        Ok(Self {
+            params,
+            g_mat: me_g,
+            g_free,
+            solver,
+            q,
+            b,
+            p_nz,
+            u: vec![0.0; n],
+            scratch: vec![0.0; n],
+        })
+    }
+
+    pub fn params(&self) -> &QpParams {
+        &self.params
+    }
+
+    /// Changes `Q_ac`, `R_ac`, `K_δ`, the bounds or `dt` (not the horizon: that needs a new
+    /// solver). Rewrites `P` in place with `update_P`.
+    pub fn set_params(&mut self, params: QpParams) -> Result<(), QpError> {
+        params.validate()?;
+        if params.horizon != self.params.horizon {
+            return Err(QpError::Param {
+                field: "horizon",
+                value: params.horizon as f64,
+                why: "cannot change on a set-up solver",
+            });
+        }
+        self.params = params;
+        fill_g(&self.params, &mut self.g_mat, &mut self.g_free);
+        fill_p(&self.params, &self.g_mat, &mut self.p_nz);
+        self.solver
+            .update_P(&self.p_nz)
+            .map_err(|e| QpError::Setup(e.to_string()))?;
+        Ok(())
+    }
+
+    /// Solves Eq. (5) for the steering reference `u_ref = û_1..û_N`, the predicted actual
+    /// steering `u_start` (= `u_0`) and the previous forwarded command `u_prev`
+    /// (the rate bound's reference for `u_1`). The commands are in [`StepResponseQp::solution`].
+    pub fn solve(
+        &mut self,
+        u_ref: &[f64],
+        u_start_rad: f64,
+        u_prev_rad: f64,
+    ) -> Result<QpReport, QpError> {
+        let n = self.params.horizon;
+        if u_ref.len() != n {
+            return Err(QpError::ReferenceLength {
+                got: u_ref.len(),
+                want: n,
+            });
+        }
+        let u_prev = self.clamp_prev(u_prev_rad);
+        if !(u_start_rad.is_finite() && u_ref.iter().all(|v| v.is_finite())) {
+            self.feasible_fallback(u_ref, u_prev);
+            return Ok(self.report(QpStatus::Failed, 0, 0.0, u_ref, u_start_rad));
+        }
+        // q = Q Gᵀ (g u_0 - û)   (the factor 2 of P and q cancels)
+        for k in 0..n {
+            self.scratch[k] = self.g_free[k] * u_start_rad - u_ref[k];
+        }
+        for j in 0..n {
+            let mut acc = 0.0;
+            for k in j..n {
+                acc += self.g_mat[k * n + j] * self.scratch[k];
+            }
+            self.q[j] = self.params.q_ac * acc;
+        }
+        fill_b(&self.params, u_prev, &mut self.b);
+        let updated = self
+            .solver
+            .update_q(&self.q)
+            .and_then(|()| self.solver.update_b(&self.b));
+        if let Err(e) = updated {
+            return Err(QpError::Setup(e.to_string()));
+        }
+        self.solver.solve();
+        let sol = &self.solver.solution;
+        let status = match sol.status {
+            SolverStatus::Solved => QpStatus::Solved,
+            SolverStatus::AlmostSolved => QpStatus::AlmostSolved,
+            _ => QpStatus::Failed,
+        };
+        let (iters, time) = (sol.iterations, sol.solve_time);
+        if status == QpStatus::Failed || sol.x.iter().any(|v| !v.is_finite()) {
+            self.feasible_fallback(u_ref, u_prev);
+            return Ok(self.report(QpStatus::Failed, iters, time, u_ref, u_start_rad));
+        }
+        // Interior-point iterates sit a tolerance inside or outside the bounds: project so the
+        // returned commands satisfy them exactly.
+        let max = self.params.steering_max_rad;
+        let step = self.params.max_step_rad();
+        let mut prev = u_prev;
+        for k in 0..n {
+            let v = sol.x[k].clamp(prev - step, prev + step).clamp(-max, max);
+            self.u[k] = v;
+            prev = v;
+        }
+        Ok(self.report(status, iters, time, u_ref, u_start_rad))
+    }
+
+    /// The commands `u_1..u_N` of the last solve.
+    pub fn solution(&self) -> &[f64] {
+        &self.u
+    }
+
+    /// The lagged response `y_k = u_0 + Σ_{i<=k} (u_i - u_{i-1}) r_{k-i+1}` of `u` (Eq. 5's inner
+    /// term), written into `out`.
+    pub fn predicted_response(&self, u_start_rad: f64, u: &[f64], out: &mut [f64]) {
+        let n = self.params.horizon.min(u.len()).min(out.len());
+        for k in 0..n {
+            let mut y = self.g_free[k] * u_start_rad;
+            for j in 0..=k {
+                y += self.g_mat[k * self.params.horizon + j] * u[j];
+            }
+            out[k] = y;
+        }
+    }
+
+    /// Eq. (5)'s cost of `u`.
+    pub fn cost(&self, u_ref: &[f64], u_start_rad: f64, u: &[f64]) -> f64 {
+        let n = self.params.horizon;
+        let mut c = 0.0;
+        for k in 0..n {
+            let mut y = self.g_free[k] * u_start_rad;
+            for j in 0..=k {
+                y += self.g_mat[k * n + j] * u[j];
+            }
+            c += self.params.q_ac * (u_ref[k] - y).powi(2) + self.params.r_ac * u[k] * u[k];
+        }
+        c
+    }
+
+    /// `û` clipped into the steering and rate bounds slot by slot (a feasible point of the QP;
+    /// used when the solver fails).
+    pub fn feasible_fallback(&mut self, u_ref: &[f64], u_prev_rad: f64) {
+        let max = self.params.steering_max_rad;
+        let step = self.params.max_step_rad();
+        let mut prev = self.clamp_prev(u_prev_rad);
+        for (k, &r) in u_ref.iter().enumerate().take(self.params.horizon) {
+            let target = if r.is_finite() { r } else { prev };
+            let v = target.clamp(prev - step, prev + step).clamp(-max, max);
+            self.u[k] = v;
+            prev = v;
+        }
+    }
+
+    fn clamp_prev(&self, u_prev_rad: f64) -> f64 {
+        // A previous command outside the bounds (or non-finite) would make the QP infeasible.
+        let max = self.params.steering_max_rad;
+        if u_prev_rad.is_finite() {
+            u_prev_rad.clamp(-max, max)
+        } else {
+            0.0
+        }
+    }
+
+    fn report(
+        &self,
+        status: QpStatus,
+        iterations: u32,
+        solve_time_s: f64,
+        u_ref: &[f64],
+        u_start_rad: f64,
+    ) -> QpReport {
+        QpReport {
+            status,
+            iterations,
+            solve_time_s,
+            cost: self.cost(u_ref, u_start_rad, &self.u),
+        }
+    }
+}
+
+fn fill_g(p: &QpParams, g: &mut [f64], g_free: &mut [f64]) {
+    let n = p.horizon;
+    for k in 0..n {
+        // 1-based k+1; r_0 = 0.
+        g_free[k] = 1.0 - p.step_response(k + 1);
+        for j in 0..n {
+            g[k * n + j] = if j <= k {
+                p.step_response(k - j + 1) - p.step_response(k - j)
+            } else {
+                0.0
+            };
+        }
+    }
+}
+
+/// Upper triangle of `Q GᵀG + R I`, column by column (CSC order).
+fn fill_p(p: &QpParams, g: &[f64], p_nz: &mut [f64]) {
+    let n = p.horizon;
+    let mut idx = 0;
+    for col in 0..n {
+        for row in 0..=col {
+            let mut acc = 0.0;
+            for k in col..n {
+                acc += g[k * n + row] * g[k * n + col];
+            }
+            let mut v = p.q_ac * acc;
+            if row == col {
+                v += p.r_ac;
+            }
+            p_nz[idx] = v;
+            idx += 1;
+        }
+    }
+}
+
+fn upper_dense_csc(n: usize, nz: Vec<f64>) -> CscMatrix<f64> {
+    let mut colptr = Vec::with_capacity(n + 1);
+    let mut rowval = Vec::with_capacity(nz.len());
+    colptr.push(0);
+    for col in 0..n {
+        for row in 0..=col {
+            rowval.push(row);
+        }
+        colptr.push(rowval.len());
+    }
+    CscMatrix::new(n, n, colptr, rowval, nz)
+}
+
+/// Rows `[0,N)`: `u_i <= δ_max`; `[N,2N)`: `-u_i <= δ_max`; `[2N,3N)`: `u_i - u_{i-1} <= ρ`;
+/// `[3N,4N)`: `u_{i-1} - u_i <= ρ` (with `u_0 := u_prev` moved into `b`).
+fn constraint_matrix(n: usize) -> CscMatrix<f64> {
+    let mut colptr = vec![0];
+    let mut rowval = Vec::new();
+    let mut nzval = Vec::new();
+    for j in 0..n {
+        let mut push = |r: usize, v: f64| {
+            rowval.push(r);
+            nzval.push(v);
+        };
+        push(j, 1.0);
+        push(n + j, -1.0);
+        push(2 * n + j, 1.0);
+        if j + 1 < n {
+            push(2 * n + j + 1, -1.0);
+        }
+        push(3 * n + j, -1.0);
+        if j + 1 < n {
+            push(3 * n + j + 1, 1.0);
+        }
+        colptr.push(rowval.len());
+    }
+    CscMatrix::new(4 * n, n, colptr, rowval, nzval)
+}
+
+fn fill_b(p: &QpParams, u_prev: f64, b: &mut [f64]) {
+    let n = p.horizon;
+    let rho = p.max_step_rad();
+    for i in 0..n {
+        b[i] = p.steering_max_rad;
+        b[n + i] = p.steering_max_rad;
+        b[2 * n + i] = rho;
+        b[3 * n + i] = rho;
+    }
+    b[2 * n] = rho + u_prev;
+    b[3 * n] = rho - u_prev;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+    use plant::kinematic::lag_response;
+    use proptest::prelude::*;
+
+    fn params(n: usize) -> QpParams {
+        QpParams {
+            horizon: n,
+            dt_s: 0.04,
+            k_delta_per_s: 30.0,
+            q_ac: 5.0,
+            r_ac: 0.01,
+            steering_max_rad: 40f64.to_radians(),
+            rate_max_radps: 20.0,
+        }
+    }
+
+    /// Eq. (5)'s inner term written literally: `u_0 + Σ_{i=1..k} (u_i - u_{i-1}) r_{k-i+1}`.
+    fn literal_response(p: &QpParams, u0: f64, u: &[f64], k: usize) -> f64 {
+        let r = |i: usize| 1.0 - (-p.k_delta_per_s * i as f64 * p.dt_s).exp();
+        let mut y = u0;
+        for i in 1..=k {
+            let prev = if i == 1 { u0 } else { u[i - 2] };
+            y += (u[i - 1] - prev) * r(k - i + 1);
+        }
+        y
+    }
+
+    fn literal_cost(p: &QpParams, u_ref: &[f64], u0: f64, u: &[f64]) -> f64 {
+        (1..=p.horizon)
+            .map(|k| {
+                p.q_ac * (u_ref[k - 1] - literal_response(p, u0, u, k)).powi(2)
+                    + p.r_ac * u[k - 1].powi(2)
+            })
+            .sum()
+    }
+
+    /// Gradient of the literal Eq. (5) cost by central differences.
+    fn literal_gradient(p: &QpParams, u_ref: &[f64], u0: f64, u: &[f64]) -> DVector<f64> {
+        let h = 1e-6;
+        DVector::from_fn(u.len(), |j, _| {
+            let mut a = u.to_vec();
+            let mut b = u.to_vec();
+            a[j] += h;
+            b[j] -= h;
+            (literal_cost(p, u_ref, u0, &a) - literal_cost(p, u_ref, u0, &b)) / (2.0 * h)
+        })
+    }
+
+    /// Closed-form unconstrained minimiser built from the r_i directly (not from the module's G).
+    fn closed_form(p: &QpParams, u_ref: &[f64], u0: f64) -> DVector<f64> {
+        let n = p.horizon;
+        // y = M u + m u0, with M, m read off the literal response by unit inputs.
+        let zeros = vec![0.0; n];
+        let m = DVector::from_fn(n, |k, _| literal_response(p, 1.0, &zeros, k + 1));
+        let mm = DMatrix::from_fn(n, n, |k, j| {
+            let mut e = vec![0.0; n];
+            e[j] = 1.0;
+            literal_response(p, 0.0, &e, k + 1)
+        });
+        let h = mm.transpose() * &mm * p.q_ac + DMatrix::identity(n, n) * p.r_ac;
+        let rhs = mm.transpose() * (DVector::from_column_slice(u_ref) - m * u0) * p.q_ac;
+        h.lu().solve(&rhs).unwrap()
+    }
+
+    #[test]
+    fn bad_parameters_are_named() {
+        let mut p = params(8);
+        p.q_ac = 0.0;
+        assert!(matches!(
+            StepResponseQp::new(p),
+            Err(QpError::Param { field: "q_ac", .. })
+        ));
+        let mut p = params(8);
+        p.horizon = 0;
+        assert!(matches!(
+            StepResponseQp::new(p),
+            Err(QpError::Param {
+                field: "horizon",
+                ..
+            })
+        ));
+        let mut p = params(8);
+        p.r_ac = f64::NAN;
+        assert!(StepResponseQp::new(p).is_err());
+        let mut qp = StepResponseQp::new(params(8)).unwrap();
+        assert!(matches!(
+            qp.solve(&[0.0; 3], 0.0, 0.0),
+            Err(QpError::ReferenceLength { got: 3, want: 8 })
+        ));
+    }
+
+    #[test]
+    fn matrix_form_equals_the_literal_double_sum() {
+        let p = params(12);
+        let qp = StepResponseQp::new(p).unwrap();
+        let u: Vec<f64> = (0..12).map(|k| (k as f64 * 0.7).sin() * 0.2).collect();
+        let mut y = vec![0.0; 12];
+        qp.predicted_response(0.05, &u, &mut y);
+        for k in 1..=12 {
+            assert!((y[k - 1] - literal_response(&p, 0.05, &u, k)).abs() < 1e-14);
+        }
+        // And it is the exact first-order lag of the held commands.
+        let mut d = 0.05;
+        for k in 0..12 {
+            d = lag_response(u[k], d, p.k_delta_per_s, p.dt_s);
+            assert!((y[k] - d).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn equals_the_closed_form_when_no_bound_is_active() {
+        for n in [4, 8, 20] {
+            let p = params(n);
+            let mut qp = StepResponseQp::new(p).unwrap();
+            let u_ref: Vec<f64> = (0..n).map(|k| 0.05 * (k as f64 * 0.3).cos()).collect();
+            let rep = qp.solve(&u_ref, 0.02, 0.03).unwrap();
+            assert_eq!(rep.status, QpStatus::Solved);
+            let want = closed_form(&p, &u_ref, 0.02);
+            let got = qp.solution();
+            // The closed form is well inside the bounds (checked), so it is the QP optimum.
+            assert!(want.iter().all(|v| v.abs() < p.steering_max_rad));
+            for k in 0..n {
+                assert!(
+                    (got[k] - want[k]).abs() < 1e-5,
+                    "n={n} k={k}: {} vs {}",
+                    got[k],
+                    want[k]
+                );
+            }
+            assert!((rep.cost - literal_cost(&p, &u_ref, 0.02, got)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn satisfies_kkt_when_bounds_are_active() {
+        // A big step with a tight rate bound and a reference past the steering bound.
+        let mut p = params(10);
+        p.rate_max_radps = 1.5; // 0.06 rad per slot
+        let max = p.steering_max_rad;
+        let mut qp = StepResponseQp::new(p).unwrap();
+        let u_ref: Vec<f64> = (0..10).map(|k| if k < 6 { 0.3 } else { 0.9 }).collect();
+        let (u0, u_prev) = (0.0, 0.02);
+        let rep = qp.solve(&u_ref, u0, u_prev).unwrap();
+        assert_eq!(rep.status, QpStatus::Solved);
+        let u = qp.solution().to_vec();
+        let step = p.max_step_rad();
+
+        // Constraint rows a_i u <= b_i built here from the definitions.
+        let mut rows: Vec<(DVector<f64>, f64)> = Vec::new();
+        for i in 0..10 {
+            let mut a = DVector::zeros(10);
+            a[i] = 1.0;
+            rows.push((a.clone(), max));
+            rows.push((-a, max));
+            let mut d = DVector::zeros(10);
+            d[i] = 1.0;
+            let b = if i == 0 {
+                step + u_prev
+            } else {
+                d[i - 1] = -1.0;
+                step
+            };
+            let b_neg = if i == 0 { step - u_prev } else { step };
+            rows.push((d.clone(), b));
+            rows.push((-d, b_neg));
+        }
+        let uv = DVector::from_column_slice(&u);
+        // Primal feasibility.
+        for (a, b) in &rows {
+            assert!(a.dot(&uv) <= b + 1e-9);
+        }
+        let active: Vec<&(DVector<f64>, f64)> = rows
+            .iter()
+            .filter(|(a, b)| (a.dot(&uv) - b).abs() < 1e-6)
+            .collect();
+        assert!(!active.is_empty(), "the test must have active bounds");
+        // Stationarity: -∇J = Σ λ_i a_i over the active set with λ >= 0 (complementary
+        // slackness holds by construction: inactive rows get no multiplier).
+        let grad = literal_gradient(&p, &u_ref, u0, &u);
+        let a_act = DMatrix::from_fn(10, active.len(), |r, c| active[c].0[r]);
+        let lambda = a_act
+            .clone()
+            .svd(true, true)
+            .solve(&(-&grad), 1e-12)
+            .unwrap();
+        let resid = &a_act * &lambda + &grad;
+        let scale = grad.norm().max(1.0);
+        assert!(
+            resid.norm() < 1e-4 * scale,
+            "stationarity residual {}",
+            resid.norm()
+        );
+        assert!(
+            lambda.iter().all(|&l| l > -1e-4 * scale),
+            "multipliers {lambda}"
+        );
+    }
+
+    #[test]
+    fn a_step_is_reached_sooner_than_by_the_raw_command() {
+        let mut p = params(8);
+        p.rate_max_radps = 3.0;
+        let mut qp = StepResponseQp::new(p).unwrap();
+        let target = 0.1;
+        let u_ref = vec![target; 8];
+        qp.solve(&u_ref, 0.0, 0.0).unwrap();
+        let first_within = |cmds: &[f64]| {
+            let mut d = 0.0;
+            cmds.iter()
+                .position(|&u| {
+                    d = lag_response(u, d, p.k_delta_per_s, p.dt_s);
+                    (d - target).abs() <= 0.05 * target
+                })
+                .unwrap_or(usize::MAX)
+        };
+        let planned = first_within(qp.solution());
+        let raw = first_within(&u_ref);
+        assert!(
+            planned < raw,
+            "plan reaches 95% at slot {planned}, raw at {raw}"
+        );
+        // It does so by leading: the first command overshoots the step.
+        assert!(qp.solution()[0] > target);
+    }
+
+    #[test]
+    fn data_updates_change_the_answer_like_a_fresh_solver() {
+        let p = params(8);
+        let mut reused = StepResponseQp::new(p).unwrap();
+        let a: Vec<f64> = (0..8).map(|k| 0.02 * k as f64).collect();
+        let b: Vec<f64> = (0..8).map(|k| -0.03 * k as f64).collect();
+        reused.solve(&a, 0.0, 0.0).unwrap();
+        reused.solve(&b, 0.01, -0.01).unwrap();
+        let mut fresh = StepResponseQp::new(p).unwrap();
+        fresh.solve(&b, 0.01, -0.01).unwrap();
+        for k in 0..8 {
+            assert!((reused.solution()[k] - fresh.solution()[k]).abs() < 1e-6);
+        }
+        // Changing weights through update_P matches a fresh solver with those weights.
+        let mut p2 = p;
+        p2.r_ac = 2.0;
+        p2.k_delta_per_s = 12.0;
+        reused.set_params(p2).unwrap();
+        reused.solve(&b, 0.01, -0.01).unwrap();
+        let mut fresh2 = StepResponseQp::new(p2).unwrap();
+        fresh2.solve(&b, 0.01, -0.01).unwrap();
+        for k in 0..8 {
+            assert!((reused.solution()[k] - fresh2.solution()[k]).abs() < 1e-6);
+        }
+        let mut p3 = p2;
+        p3.horizon = 9;
+        assert!(reused.set_params(p3).is_err());
+    }
+
+    #[test]
+    fn non_finite_input_gives_the_feasible_fallback() {
+        let p = params(4);
+        let mut qp = StepResponseQp::new(p).unwrap();
+        let rep = qp.solve(&[0.1, f64::NAN, 0.1, 0.1], 0.0, 0.0).unwrap();
+        assert_eq!(rep.status, QpStatus::Failed);
+        assert!(qp.solution().iter().all(|v| v.is_finite()));
+        let rep = qp.solve(&[0.1; 4], f64::INFINITY, 0.0).unwrap();
+        assert_eq!(rep.status, QpStatus::Failed);
+        assert!(qp.solution().iter().all(|v| v.is_finite()));
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+        #[test]
+        fn bounds_always_hold(
+            n in 1usize..24,
+            u_ref in proptest::collection::vec(-2.0f64..2.0, 24),
+            u_start in -1.0f64..1.0,
+            u_prev in -1.5f64..1.5,
+            rate in 0.1f64..30.0,
+            max_deg in 5.0f64..60.0,
+            r_ac in 0.0f64..1.0,
+            k in 2.0f64..60.0,
+        ) {
+            let p = QpParams {
+                horizon: n, dt_s: 0.04, k_delta_per_s: k, q_ac: 5.0, r_ac,
+                steering_max_rad: max_deg.to_radians(), rate_max_radps: rate,
+            };
+            let mut qp = StepResponseQp::new(p).unwrap();
+            let rep = qp.solve(&u_ref[..n], u_start, u_prev).unwrap();
+            prop_assert!(rep.status != QpStatus::Failed, "{:?}", rep);
+            let u = qp.solution();
+            let step = p.max_step_rad();
+            let mut prev = u_prev.clamp(-p.steering_max_rad, p.steering_max_rad);
+            for &v in u {
+                prop_assert!(v.is_finite());
+                prop_assert!(v.abs() <= p.steering_max_rad + 1e-12);
+                prop_assert!((v - prev).abs() <= step + 1e-12);
+                prev = v;
+            }
+            // Never worse than the feasible fallback (the solver found the optimum or close).
+            let c = rep.cost;
+            qp.feasible_fallback(&u_ref[..n], u_prev);
+            let fb = qp.solution().to_vec();
+            let c_fb = qp.cost(&u_ref[..n], u_start, &fb);
+            prop_assert!(c <= c_fb + 1e-6 * (1.0 + c_fb), "qp {} vs fallback {}", c, c_fb);
+        }
+    }
+}

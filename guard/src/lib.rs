@@ -9,3 +9,5 @@ pub mod shift;
 pub mod rollout;
 pub mod step_response_qp;
 pub mod watchdog;
+pub mod envelope;
+pub mod precompensator;

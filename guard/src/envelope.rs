@@ -1,0 +1,330 @@
+//! The safety envelope (issue 5, part 2; beyond the paper): every forwarded command is finite
+//! and within the steering, steering-rate, acceleration and friction-limited lateral
+//! acceleration bounds. Violations are clamped and counted; a non-finite value is never
+//! forwarded (it is replaced by a safe value and counted).
+//!
+//! - steering: `|δ| <= δ_max`;
+//! - friction: the kinematic lateral acceleration `v² κ(δ) = v² tan(δ) C_r / L <= μ g`, i.e.
+//!   `|δ| <= atan(μ g L / (C_r v²))` (Eq. 1's curvature);
+//! - steering rate: the forwarded command sequence changes by at most
+//!   `rate_max · (t_new - t_change)`, where the times are the commands' valid-from times (their
+//!   buffer slots) and `t_change` is when the forwarded steering last changed. For a plan whose
+//!   slots are `dt` apart this is exactly the Plan-B QP's `|u_i - u_{i-1}| <= rate_max dt`;
+//!   a jump that comes sooner (a late plan) is spread over the following slots;
+//! - acceleration: `a_min <= a <= a_max`.
+//!
+//! The position bounds win over the rate bound: when the friction limit tightens (the car got
+//! faster) the steering is clamped to it at once.
+//!
+//! A non-finite steering is replaced by the last forwarded steering (0 if none); a non-finite
+//! acceleration by the safe braking value.
+
+/// Limits of the envelope.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnvelopeLimits {
+    pub steering_max_rad: f64,
+    pub rate_max_radps: f64,
+    /// Most negative acceleration (strongest braking), m/s² (< 0).
+    pub accel_min_mps2: f64,
+    pub accel_max_mps2: f64,
+    /// Tyre-road friction coefficient `μ`.
+    pub friction_mu: f64,
+    /// `L` of Eq. (1), metres.
+    pub wheelbase_m: f64,
+    /// `C_r` of Eq. (1).
+    pub c_r: f64,
+    /// Braking used in place of a non-finite acceleration, m/s² (> 0, applied as negative).
+    pub safe_brake_mps2: f64,
+}
+
+/// Standard gravity, m/s².
+pub const GRAVITY_MPS2: f64 = 9.806_65;
+
+/// A command before or after the envelope.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EnvelopeCommand {
+    pub steering_rad: f64,
+    pub accel_mps2: f64,
+}
+
+/// What [`Envelope::apply`] did to a command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Verdict {
+    pub command: EnvelopeCommand,
+    /// Some bound changed the command.
+    pub clamped: bool,
+    /// The input had a non-finite value (replaced).
+    pub non_finite: bool,
+}
+
+/// Counters since creation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct EnvelopeCounters {
+    pub checked: u64,
+    pub clamped: u64,
+    pub non_finite: u64,
+    /// Of the clamped: by the friction limit, the rate bound.
+    pub friction_limited: u64,
+    pub rate_limited: u64,
+}
+
+/// The envelope with the memory the rate bound needs. See the module docs.
+#[derive(Debug, Clone)]
+pub struct Envelope {
+    limits: EnvelopeLimits,
+    last: Option<(f64, u64)>,
+    counters: EnvelopeCounters,
+}
+
+/// Differences below this are rounding, not clamping.
+const EPS: f64 = 1e-12;
+
+impl Envelope {
+    pub fn new(limits: EnvelopeLimits) -> Self {
+        Self {
+            limits,
+            last: None,
+            counters: EnvelopeCounters::default(),
+        }
+    }
+
+    pub fn limits(&self) -> &EnvelopeLimits {
+        &self.limits
+    }
+
+    pub fn counters(&self) -> EnvelopeCounters {
+        self.counters
+    }
+
+    /// The last forwarded steering and its valid-from time.
+    pub fn last(&self) -> Option<(f64, u64)> {
+        self.last
+    }
+
+    /// Starts the rate bound from a known previous command (e.g. the buffer's command before a
+    /// plan's first slot), or forgets it.
+    pub fn set_last(&mut self, last: Option<(f64, u64)>) {
+        self.last = last.filter(|(s, _)| s.is_finite());
+    }
+
+    /// Steering bound from friction at `speed_mps`: `atan(μ g L / (C_r v²))`.
+    pub fn friction_steering_limit_rad(&self, speed_mps: f64) -> f64 {
+        let v2 = if speed_mps.is_finite() {
+            speed_mps * speed_mps
+        } else {
+            0.0
+        };
+        let l = &self.limits;
+        if v2 <= 0.0 || l.c_r <= 0.0 {
+            return std::f64::consts::FRAC_PI_2;
+        }
+        (l.friction_mu * GRAVITY_MPS2 * l.wheelbase_m / (l.c_r * v2)).atan()
+    }
+
+    /// The steering bound in force at `speed_mps`.
+    pub fn steering_limit_rad(&self, speed_mps: f64) -> f64 {
+        self.limits
+            .steering_max_rad
+            .min(self.friction_steering_limit_rad(speed_mps))
+    }
+
+    /// Checks and, if needed, clamps a command valid from `valid_from_ns` at speed `speed_mps`,
+    /// and remembers it as the last forwarded command.
+    pub fn apply(&mut self, cmd: EnvelopeCommand, valid_from_ns: u64, speed_mps: f64) -> Verdict {
+        let l = self.limits;
+        self.counters.checked += 1;
+        let mut non_finite = false;
+        let mut steer = cmd.steering_rad;
+        if !steer.is_finite() {
+            non_finite = true;
+            steer = self.last.map_or(0.0, |(s, _)| s);
+        }
+        let mut accel = cmd.accel_mps2;
+        if !accel.is_finite() {
+            non_finite = true;
+            accel = -l.safe_brake_mps2.abs();
+        }
+
+        let mut rate_limited = false;
+        if let Some((prev, t_prev)) = self.last {
+            let elapsed_s = valid_from_ns.saturating_sub(t_prev) as f64 * 1e-9;
+            let step = l.rate_max_radps * elapsed_s;
+            let limited = steer.clamp(prev - step, prev + step);
+            if (limited - steer).abs() > EPS {
+                rate_limited = true;
+                steer = limited;
+            }
+        }
+        let bound = self.steering_limit_rad(speed_mps);
+        let mut friction_limited = false;
+        let bounded = steer.clamp(-bound, bound);
+        if (bounded - steer).abs() > EPS {
+            friction_limited = bound < l.steering_max_rad;
+            steer = bounded;
+        }
+        let accel_c = accel.clamp(l.accel_min_mps2, l.accel_max_mps2);
+
+        let out = EnvelopeCommand {
+            steering_rad: steer,
+            accel_mps2: accel_c,
+        };
+        let clamped = non_finite
+            || (out.steering_rad - cmd.steering_rad).abs() > EPS
+            || (out.accel_mps2 - cmd.accel_mps2).abs() > EPS;
+        if clamped {
+            self.counters.clamped += 1;
+        }
+        if non_finite {
+            self.counters.non_finite += 1;
+        }
+        if rate_limited {
+            self.counters.rate_limited += 1;
+        }
+        if friction_limited {
+            self.counters.friction_limited += 1;
+        }
+        // The rate bound measures from the last *change* of the forwarded steering.
+        match self.last {
+            Some((prev, _)) if (prev - steer).abs() <= EPS => {}
+            _ => self.last = Some((steer, valid_from_ns)),
+        }
+        Verdict {
+            command: out,
+            clamped,
+            non_finite,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn limits() -> EnvelopeLimits {
+        EnvelopeLimits {
+            steering_max_rad: 0.6,
+            rate_max_radps: 1.0,
+            accel_min_mps2: -8.0,
+            accel_max_mps2: 3.0,
+            friction_mu: 1.0,
+            wheelbase_m: 3.0,
+            c_r: 1.0,
+            safe_brake_mps2: 4.0,
+        }
+    }
+
+    fn cmd(s: f64, a: f64) -> EnvelopeCommand {
+        EnvelopeCommand {
+            steering_rad: s,
+            accel_mps2: a,
+        }
+    }
+
+    #[test]
+    fn within_bounds_passes_unchanged() {
+        let mut e = Envelope::new(limits());
+        let v = e.apply(cmd(0.1, 1.0), 0, 5.0);
+        assert!(!v.clamped);
+        assert_eq!(v.command, cmd(0.1, 1.0));
+        let v = e.apply(cmd(0.12, -2.0), 40 * MS, 5.0);
+        assert!(!v.clamped, "0.02 rad in 40 ms is under 1 rad/s");
+        assert_eq!(e.counters().clamped, 0);
+        assert_eq!(e.counters().checked, 2);
+    }
+
+    #[test]
+    fn friction_limit_matches_v2_tan_delta_over_l() {
+        let e = Envelope::new(limits());
+        for v in [5.0, 20.0, 40.0, 75.0] {
+            let d = e.friction_steering_limit_rad(v);
+            let a_lat = v * v * d.tan() / 3.0;
+            assert!((a_lat - GRAVITY_MPS2).abs() < 1e-9, "v={v}: {a_lat}");
+        }
+        assert_eq!(e.steering_limit_rad(0.0), 0.6);
+        // At 75 m/s the friction bound is about 0.3 degrees.
+        let mut e = Envelope::new(limits());
+        let v = e.apply(cmd(0.1, 0.0), 0, 75.0);
+        assert!(v.clamped);
+        let lat = 75.0f64.powi(2) * v.command.steering_rad.tan() / 3.0;
+        assert!(lat <= GRAVITY_MPS2 + 1e-9);
+        assert_eq!(e.counters().friction_limited, 1);
+    }
+
+    #[test]
+    fn rate_bound_spreads_a_jump_over_slots() {
+        let mut e = Envelope::new(limits());
+        e.apply(cmd(0.0, 0.0), 0, 1.0);
+        // 0.3 rad asked 40 ms later: at most 0.04 rad.
+        let v = e.apply(cmd(0.3, 0.0), 40 * MS, 1.0);
+        assert!(v.clamped);
+        assert!((v.command.steering_rad - 0.04).abs() < 1e-12);
+        // The same slot again (same valid-from): no further change.
+        let v = e.apply(cmd(0.3, 0.0), 40 * MS, 1.0);
+        assert!((v.command.steering_rad - 0.04).abs() < 1e-12);
+        // The next slot: another 0.04.
+        let v = e.apply(cmd(0.3, 0.0), 80 * MS, 1.0);
+        assert!((v.command.steering_rad - 0.08).abs() < 1e-12);
+        assert_eq!(e.counters().rate_limited, 3);
+        // A held command accumulates allowance: after 1 s of holding, a 0.3 rad step is fine.
+        let v = e.apply(cmd(0.38, 0.0), 1_080 * MS, 1.0);
+        assert!(!v.clamped);
+    }
+
+    #[test]
+    fn non_finite_is_never_forwarded() {
+        let mut e = Envelope::new(limits());
+        e.apply(cmd(0.2, 1.0), 0, 1.0);
+        let v = e.apply(cmd(f64::NAN, f64::INFINITY), 40 * MS, 1.0);
+        assert!(v.non_finite && v.clamped);
+        assert_eq!(v.command, cmd(0.2, -4.0));
+        let mut fresh = Envelope::new(limits());
+        let v = fresh.apply(cmd(f64::NEG_INFINITY, f64::NAN), 0, f64::NAN);
+        assert_eq!(v.command, cmd(0.0, -4.0));
+        assert_eq!(fresh.counters().non_finite, 1);
+    }
+
+    #[test]
+    fn acceleration_is_clamped_both_ways() {
+        let mut e = Envelope::new(limits());
+        assert_eq!(e.apply(cmd(0.0, 10.0), 0, 1.0).command.accel_mps2, 3.0);
+        assert_eq!(e.apply(cmd(0.0, -20.0), 1, 1.0).command.accel_mps2, -8.0);
+        assert_eq!(e.counters().clamped, 2);
+    }
+
+    proptest! {
+        #[test]
+        fn every_output_is_within_all_bounds(
+            seq in proptest::collection::vec(
+                (prop_oneof![Just(f64::NAN), Just(f64::INFINITY), -3.0f64..3.0],
+                 prop_oneof![Just(f64::NAN), -30.0f64..30.0],
+                 0u64..100,
+                 0.0f64..90.0),
+                1..60),
+        ) {
+            let l = limits();
+            let mut e = Envelope::new(l);
+            let mut t = 0u64;
+            let mut prev: Option<(f64, u64)> = None;
+            for (s, a, dt_ms, v) in seq {
+                t += dt_ms * MS;
+                let out = e.apply(cmd(s, a), t, v).command;
+                prop_assert!(out.steering_rad.is_finite() && out.accel_mps2.is_finite());
+                prop_assert!(out.steering_rad.abs() <= e.steering_limit_rad(v) + 1e-12);
+                prop_assert!(v * v * out.steering_rad.tan().abs() / l.wheelbase_m <= l.friction_mu * GRAVITY_MPS2 + 1e-9);
+                prop_assert!(out.accel_mps2 >= l.accel_min_mps2 && out.accel_mps2 <= l.accel_max_mps2);
+                if let Some((p, tp)) = prev {
+                    // Rate holds unless the position bound forced a larger move.
+                    let allowed = l.rate_max_radps * (t - tp) as f64 * 1e-9 + 1e-12;
+                    let forced = p.abs() > e.steering_limit_rad(v);
+                    prop_assert!(forced || (out.steering_rad - p).abs() <= allowed);
+                }
+                if prev.is_none_or(|(p, _)| (p - out.steering_rad).abs() > 1e-12) {
+                    prev = Some((out.steering_rad, t));
+                }
+            }
+        }
+    }
+}

@@ -31,9 +31,9 @@ pub enum ScenarioError {
     Invalid { field: String, reason: String },
     #[error("scenario field `track`: {0}")]
     Track(#[from] TrackError),
-    #[error("scenario field `{0}`")]
+    #[error("scenario: {0}")]
     Delay(#[from] DelayModelError),
-    #[error("scenario field `{0}`")]
+    #[error("scenario field `vehicle.{}`: {}", .0.field, .0.reason)]
     Vehicle(#[from] VehicleError),
     #[error("scenario: {0}")]
     Sim(#[from] SimError),
@@ -351,7 +351,12 @@ impl Scenario {
             ));
         }
         if let Some(model) = &self.compute_delay {
-            model.validate()?;
+            model.validate().map_err(|e| match e {
+                DelayModelError::Invalid { field, reason } => {
+                    invalid(format!("compute_delay.{field}"), reason)
+                }
+                other => ScenarioError::Delay(other),
+            })?;
         }
         for (name, v) in [
             ("position_m", self.sensor_noise.position_m),

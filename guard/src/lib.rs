@@ -11,3 +11,5 @@ pub mod step_response_qp;
 pub mod watchdog;
 pub mod envelope;
 pub mod precompensator;
+pub mod estimators;
+pub mod influence;

@@ -131,25 +131,27 @@ pub fn derivative(
     let delta_rate = lim.steering_rate_radps(cmd.steering_rad, s.delta_a_rad);
     let l = p.wheelbase_m();
 
-    // Kinematic branch, at the same state variables.
-    let tan_d = s.delta_a_rad.tan();
-    let g = (a_long * tan_d + vx * (1.0 + tan_d * tan_d) * delta_rate) / l;
-    let vy_kin = vx * p.lr_m * tan_d / l;
-    let r_kin = vx * tan_d / l;
-    let mut dvx = a_long;
-    let mut dvy = p.lr_m * g + (vy_kin - s.vy_mps) / KINEMATIC_RELAX_S;
-    let mut dr = g + (r_kin - s.yaw_rate_radps) / KINEMATIC_RELAX_S;
-
     let w = blend_weight(p, vx);
+    let (mut dvx, mut dvy, mut dr) = (0.0, 0.0, 0.0);
+    if w < 1.0 {
+        // Kinematic branch, at the same state variables.
+        let tan_d = s.delta_a_rad.tan();
+        let g = (a_long * tan_d + vx * (1.0 + tan_d * tan_d) * delta_rate) / l;
+        let vy_kin = vx * p.lr_m * tan_d / l;
+        let r_kin = vx * tan_d / l;
+        dvx = (1.0 - w) * a_long;
+        dvy = (1.0 - w) * (p.lr_m * g + (vy_kin - s.vy_mps) / KINEMATIC_RELAX_S);
+        dr = (1.0 - w) * (g + (r_kin - s.yaw_rate_radps) / KINEMATIC_RELAX_S);
+    }
     if w > 0.0 {
         let f = tire_forces(p, s, cmd.accel_mps2);
         let (sin_d, cos_d) = s.delta_a_rad.sin_cos();
         let dvx_dyn = a_long - f.fy_front_n * sin_d / p.mass_kg + s.vy_mps * s.yaw_rate_radps;
         let dvy_dyn = (f.fy_front_n * cos_d + f.fy_rear_n) / p.mass_kg - vx * s.yaw_rate_radps;
         let dr_dyn = (p.lf_m * f.fy_front_n * cos_d - p.lr_m * f.fy_rear_n) / p.yaw_inertia_kgm2;
-        dvx = w * dvx_dyn + (1.0 - w) * dvx;
-        dvy = w * dvy_dyn + (1.0 - w) * dvy;
-        dr = w * dr_dyn + (1.0 - w) * dr;
+        dvx += w * dvx_dyn;
+        dvy += w * dvy_dyn;
+        dr += w * dr_dyn;
     }
     if s.vx_mps <= 0.0 && dvx < 0.0 {
         // Brakes hold a stopped car; they do not drive it backwards.

@@ -1,0 +1,51 @@
+//! Subcommands of the `guard` binary.
+//!
+//! To add one: write `cmd/<name>.rs` with a clap `Args` struct and a
+//! `pub fn run(args: Args) -> anyhow::Result<()>`, then add one variant to [`Command`] and one
+//! arm to [`Command::run`].
+
+pub mod estimate;
+pub mod synth;
+
+use clap::{Parser, Subcommand};
+
+/// delayguard: the delay-aware safety sidecar.
+#[derive(Debug, Parser)]
+#[command(name = "guard", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Score computation-time estimators (INFLUENCE, calibrated, baselines) on a trace.
+    Estimate(estimate::Args),
+    /// Write a seeded synthetic computation-time trace (one value per line).
+    Synth(synth::Args),
+}
+
+impl Command {
+    pub fn run(self) -> anyhow::Result<()> {
+        match self {
+            Command::Estimate(a) => estimate::run(a),
+            Command::Synth(a) => synth::run(a),
+        }
+    }
+}
+
+/// Registers the bundled DejaVu Sans as plotters' "sans-serif" (the `ab_glyph` backend has no
+/// system fonts). Safe to call more than once.
+pub fn register_plot_font() -> anyhow::Result<()> {
+    static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+    static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let ok = *ONCE.get_or_init(|| {
+        plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, FONT)
+            .is_ok()
+    });
+    anyhow::ensure!(
+        ok,
+        "the bundled font guard/assets/DejaVuSans.ttf could not be loaded"
+    );
+    Ok(())
+}

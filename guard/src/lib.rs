@@ -13,3 +13,4 @@ pub mod envelope;
 pub mod precompensator;
 pub mod estimators;
 pub mod influence;
+pub mod core;

@@ -78,7 +78,7 @@ impl<P: Policy + ?Sized> Policy for Box<P> {
 /// These are plausibility limits, wider than the actuator limits (the safety envelope clamps to
 /// those): an answer outside them means the policy is broken, not merely aggressive.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct Plausibility {
     pub max_abs_steering_rad: f64,
     pub max_abs_accel_mps2: f64,

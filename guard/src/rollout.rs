@@ -131,6 +131,21 @@ impl Rollout {
         Ok(())
     }
 
+    /// A one-step "rollout": the answer `a` for the state `x0` (the passthrough mode's single
+    /// query), with `x̃_1` predicted on the ideal model.
+    pub fn set_single(
+        &mut self,
+        x0: KinematicState,
+        a: PolicyAnswer,
+        p: &KinematicParams,
+        dt_s: f64,
+    ) {
+        self.states[0] = x0;
+        self.actions[0] = a;
+        self.states[1] = step_ideal(p, &x0, a.steering_rad, a.accel_mps2, dt_s);
+        self.len = 1;
+    }
+
     /// Number of actions (`N` after a complete rollout).
     pub fn len(&self) -> usize {
         self.len

@@ -86,6 +86,8 @@ pub struct WatchdogCounters {
     pub recoveries: u32,
     /// Cycles with any fault.
     pub faulty_cycles: u64,
+    /// All mode switches.
+    pub transitions: u64,
 }
 
 /// The Simplex switch. See the module docs.
@@ -254,6 +256,7 @@ impl Watchdog {
                 self.counters.recoveries += 1;
             }
         }
+        self.counters.transitions += 1;
         self.last_transition = Some(Transition { from, to, cause });
         self.mode = to;
         to

@@ -1,0 +1,1627 @@
+//! The guard's per-cycle core: Plan B (paper, "Controller Plan B") on top of the delay-aware
+//! initial-state shift and buffer (paper, "Delay-aware robust tube MPC"), behind a watchdog.
+//! Transport-agnostic: it takes a state and a clock, calls a [`Policy`], and writes a
+//! time-stamped plan into the buffer it shares with the pre-compensator.
+//!
+//! # One cycle (issue 5, part 1)
+//!
+//! From the state `x_t` measured at plant time `t` (`state.stamp_ns`), taken by the guard at
+//! `t0 = clock.now_ns()`:
+//!
+//! 1. check the state (finite, not older than `stale_state_s`);
+//! 2. `t̂_c` from the delay estimator (INFLUENCE or a baseline), `t̂_d = t̂_c + t_a`;
+//! 3. shift: predict `x̃_0 = x_{t̂_d|t}` at `t0 + t̂_d` by integrating Eq. (1) from `t` through the
+//!    commands already in the buffer ([`crate::shift`]);
+//! 4. roll the policy out `N` steps on the ideal no-lag model ([`crate::rollout`]);
+//! 5. solve the Plan-B QP, Eq. (5), with `u_0` = the predicted actual steering at the shift
+//!    time ([`crate::step_response_qp`]); the acceleration channel comes from the rollout;
+//! 6. fill the buffer slots `[t0 + t̂_c + (k-1) dt, t0 + t̂_c + k dt)`, `k = 1..N`, each passed
+//!    through the safety envelope ([`crate::plan_buffer`], [`crate::envelope`]);
+//! 7. measure `t_c` (from `t0` to when the plan is in the buffer) and update the estimator.
+//!
+//! The watchdog ([`crate::watchdog`]) decides whose plan is written: the primary's, the
+//! backup's, or none (minimum-risk manoeuvre: the pre-compensator plays out the buffer and then
+//! brakes with the steering held).
+//!
+//! # Timing, and how a harness drives it
+//!
+//! Every time (state stamps, `clock`, buffer slots) is on the plant's timebase, in nanoseconds.
+//! A cycle is split in two so that the moment the plan becomes available is explicit:
+//!
+//! - [`GuardCore::plan`] (steps 1-5) computes a [`PendingPlan`] from the state and the clock
+//!   at the cycle's start; it reads the buffer (shift) but does not write it;
+//! - [`GuardCore::commit`] (steps 6-7) writes it into the buffer at `available_ns` and takes
+//!   `t_c = available_ns - t0` as the measured computation time.
+//!
+//! Live, [`GuardCore::cycle`] does both, with `available_ns = clock.now_ns()` after planning,
+//! so `t_c` is the measured compute. A pre-compensator thread ([`crate::precompensator::spawn`])
+//! ticks at 1 kHz on the same clock and forwards the buffer's current command.
+//!
+//! In an in-process simulation the harness owns the time (a [`crate::clock::SimClock`]):
+//!
+//! ```text
+//! every plant step (e.g. 1 ms) at plant time t:
+//!     if no plan is pending and a cycle is due:          // every dt_s, or right after a commit
+//!         clock.set(t); pending = core.plan(&plant.state(), &clock)
+//!         ready_at = t + t_c   // t_c from the scenario's delay model (optionally plus
+//!                              // pending.compute_ns(), the compute measured on the clock)
+//!     if pending and t >= ready_at: core.commit(pending, ready_at)
+//!     cmd = pre.tick(t)        // Precompensator::tick: the slot containing t, enveloped
+//!     plant.receive(cmd)       // the plant applies it t_a later (its transport queue)
+//!     plant.step()
+//! ```
+//!
+//! Between `plan` and `commit` the pre-compensator keeps executing the old buffer, which is
+//! exactly what the shift assumed. If `t_c > t̂_c` the plan is late: the buffer takes only its
+//! part still in the future, and the late plan is counted. Deadlines are checked on the clock
+//! passed to `plan`, so a simulated policy only times out if it advances the `SimClock`.
+//!
+//! # Modes
+//!
+//! - plan `b`: steps 1-7 as above. Plan `passthrough` (the unguarded baseline): one query on
+//!   the raw measured state, the answer forwarded without shift or QP, valid from the moment it
+//!   is committed (held until the next plan; after `N dt` the buffer's minimum-risk command).
+//! - delay: any estimator spec (`influence`, `calibrated:<alpha>`, `constant:<s>`, ...; see
+//!   [`crate::estimators`]) or `none`: no delay compensation at all (`t̂_c = t̂_d = 0`, no shift,
+//!   plans start at `t0` and are always late by `t_c`): Plan B compensates only the steering lag.
+//!
+//! The estimator observes `t_c` only for cycles that wrote a plan: a cycle cut short by a fault
+//! measures the fault, not the computation.
+
+use std::sync::Arc;
+
+use ipc_schema::{CommandSource, GuardMode, GuardTelemetry, VehicleState};
+use plant::kinematic::{KinematicParams, KinematicState};
+use serde::{Deserialize, Serialize};
+
+use crate::clock::{diff_s, secs_to_ns, Clock};
+use crate::envelope::{Envelope, EnvelopeCommand, EnvelopeLimits};
+use crate::estimators::{from_spec, DelayEstimator, EstimateError};
+use crate::plan_buffer::{PlanBuffer, PlanCommand};
+use crate::policy::{Plausibility, Policy, PolicyAnswer};
+use crate::precompensator::{CommandSink, Precompensator, SharedPlan};
+use crate::rollout::{
+    kinematic_from_state, query_checked, Deadlines, Rollout, RolloutSpec, MAX_HORIZON,
+};
+use crate::shift::shift_state;
+use crate::step_response_qp::{QpError, QpParams, QpReport, QpStatus, StepResponseQp};
+use crate::watchdog::{CycleHealth, Fault, Transition, Watchdog, WatchdogParams};
+
+/// What the primary's plan is made of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PlanMode {
+    /// Plan B: shift, rollout, step-response QP.
+    #[serde(rename = "b")]
+    PlanB,
+    /// The unguarded baseline: the policy's own command, no compensation.
+    #[serde(rename = "passthrough")]
+    Passthrough,
+}
+
+/// The guard's own prediction model (Eq. 1), which may differ from the plant.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// `L` of Eq. (1), metres.
+    pub wheelbase_m: f64,
+    /// `C_r` of Eq. (1).
+    pub c_r: f64,
+    /// `K_δ` of the steering lag the guard compensates, 1/s.
+    pub k_delta_per_s: f64,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        let p = KinematicParams::default();
+        Self {
+            wheelbase_m: p.wheelbase_m,
+            c_r: p.c_r,
+            k_delta_per_s: p.k_delta_per_s,
+        }
+    }
+}
+
+impl ModelConfig {
+    pub fn params(&self) -> KinematicParams {
+        KinematicParams {
+            wheelbase_m: self.wheelbase_m,
+            c_r: self.c_r,
+            k_delta_per_s: self.k_delta_per_s,
+        }
+    }
+}
+
+/// The core's configuration. Every field has a default (the paper's and the authors' numbers
+/// where they exist); a TOML file sets any subset. Unknown keys are errors.
+///
+/// ```toml
+/// dt_s = 0.04                    # planning period and slot length (authors: 0.04 s)
+/// horizon = 8                    # N (authors: 8; up to 64)
+/// plan = "b"                     # "b" | "passthrough"
+/// delay = "influence"            # estimator spec (see guard::estimators) or "none"
+/// t_a_s = 0.0                    # actuator command-processing delay t_a
+/// q_ac = 5.0                     # Eq. (5) tracking weight (authors: 5)
+/// r_ac = 0.001                   # Eq. (5) effort weight (authors: 0)
+/// steering_max_rad = 0.6981      # 40 degrees (authors' bound)
+/// steering_rate_max_radps = 2.0
+/// accel_min_mps2 = -8.0
+/// accel_max_mps2 = 4.0
+/// friction_mu = 1.0              # envelope: v^2 tan(delta) C_r / L <= mu g
+/// mrm_decel_mps2 = 4.0           # minimum-risk braking after the end of the buffer
+/// query_deadline_s = 0.005       # per policy query
+/// cycle_deadline_s = 0.03        # per cycle (all queries)
+/// stale_state_s = 0.1            # a state older than this is stale
+/// healthy_cycles_to_recover = 5  # K healthy primary cycles before switching back
+/// shift_substep_s = 0.001        # integration sub-step of the shift
+/// buffer_history_s = 1.0         # past commands kept for the shift
+/// [model]                        # the guard's Eq. (1)
+/// wheelbase_m = 3.0
+/// c_r = 1.0
+/// k_delta_per_s = 30.0
+/// [plausibility]                 # answers outside these are invalid (not clamped)
+/// max_abs_steering_rad = 1.5708
+/// max_abs_accel_mps2 = 50.0
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuardConfig {
+    pub dt_s: f64,
+    pub horizon: usize,
+    pub plan: PlanMode,
+    pub delay: String,
+    pub t_a_s: f64,
+    pub q_ac: f64,
+    pub r_ac: f64,
+    pub steering_max_rad: f64,
+    pub steering_rate_max_radps: f64,
+    pub accel_min_mps2: f64,
+    pub accel_max_mps2: f64,
+    pub friction_mu: f64,
+    pub mrm_decel_mps2: f64,
+    pub query_deadline_s: f64,
+    pub cycle_deadline_s: f64,
+    pub stale_state_s: f64,
+    pub healthy_cycles_to_recover: u32,
+    pub shift_substep_s: f64,
+    pub buffer_history_s: f64,
+    pub model: ModelConfig,
+    pub plausibility: Plausibility,
+}
+
+impl Default for GuardConfig {
+    fn default() -> Self {
+        Self {
+            dt_s: 0.04,
+            horizon: 8,
+            plan: PlanMode::PlanB,
+            delay: "influence".into(),
+            t_a_s: 0.0,
+            q_ac: 5.0,
+            r_ac: 1e-3,
+            steering_max_rad: 40f64.to_radians(),
+            steering_rate_max_radps: 2.0,
+            accel_min_mps2: -8.0,
+            accel_max_mps2: 4.0,
+            friction_mu: 1.0,
+            mrm_decel_mps2: 4.0,
+            query_deadline_s: 0.005,
+            cycle_deadline_s: 0.03,
+            stale_state_s: 0.1,
+            healthy_cycles_to_recover: 5,
+            shift_substep_s: 0.001,
+            buffer_history_s: 1.0,
+            model: ModelConfig::default(),
+            plausibility: Plausibility::default(),
+        }
+    }
+}
+
+/// A configuration error; names the field (or the TOML line).
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("guard config: {0}")]
+    Toml(#[from] toml::de::Error),
+    #[error("guard config: {field} = {value}: {why}")]
+    Field {
+        field: &'static str,
+        value: String,
+        why: &'static str,
+    },
+    #[error("guard config: delay: {0}")]
+    Delay(#[from] EstimateError),
+    #[error("guard config: {0}")]
+    Qp(#[from] QpError),
+}
+
+fn field_err(field: &'static str, value: impl ToString, why: &'static str) -> ConfigError {
+    ConfigError::Field {
+        field,
+        value: value.to_string(),
+        why,
+    }
+}
+
+impl GuardConfig {
+    /// Parses TOML (any subset of the fields) and validates it.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let cfg: GuardConfig = toml::from_str(text)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The configuration as TOML (every field).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Every field in range; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positive = [
+            ("dt_s", self.dt_s),
+            ("q_ac", self.q_ac),
+            ("steering_max_rad", self.steering_max_rad),
+            ("steering_rate_max_radps", self.steering_rate_max_radps),
+            ("accel_max_mps2", self.accel_max_mps2),
+            ("friction_mu", self.friction_mu),
+            ("mrm_decel_mps2", self.mrm_decel_mps2),
+            ("query_deadline_s", self.query_deadline_s),
+            ("cycle_deadline_s", self.cycle_deadline_s),
+            ("stale_state_s", self.stale_state_s),
+            ("shift_substep_s", self.shift_substep_s),
+            ("buffer_history_s", self.buffer_history_s),
+            ("model.wheelbase_m", self.model.wheelbase_m),
+            ("model.c_r", self.model.c_r),
+            ("model.k_delta_per_s", self.model.k_delta_per_s),
+            (
+                "plausibility.max_abs_steering_rad",
+                self.plausibility.max_abs_steering_rad,
+            ),
+            (
+                "plausibility.max_abs_accel_mps2",
+                self.plausibility.max_abs_accel_mps2,
+            ),
+        ];
+        for (f, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(field_err(f, v, "must be a finite number > 0"));
+            }
+        }
+        let non_negative = [("t_a_s", self.t_a_s), ("r_ac", self.r_ac)];
+        for (f, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(field_err(f, v, "must be a finite number >= 0"));
+            }
+        }
+        if !(self.accel_min_mps2.is_finite() && self.accel_min_mps2 < 0.0) {
+            return Err(field_err(
+                "accel_min_mps2",
+                self.accel_min_mps2,
+                "must be a finite number < 0 (braking)",
+            ));
+        }
+        if self.mrm_decel_mps2 > -self.accel_min_mps2 {
+            return Err(field_err(
+                "mrm_decel_mps2",
+                self.mrm_decel_mps2,
+                "must not exceed -accel_min_mps2",
+            ));
+        }
+        if self.horizon == 0 || self.horizon > MAX_HORIZON {
+            return Err(field_err("horizon", self.horizon, "must be 1..=64"));
+        }
+        if self.healthy_cycles_to_recover == 0 {
+            return Err(field_err("healthy_cycles_to_recover", 0, "must be >= 1"));
+        }
+        if self.query_deadline_s > self.cycle_deadline_s {
+            return Err(field_err(
+                "query_deadline_s",
+                self.query_deadline_s,
+                "must not exceed cycle_deadline_s",
+            ));
+        }
+        if self.buffer_history_s < self.t_a_s + self.stale_state_s + self.cycle_deadline_s {
+            return Err(field_err(
+                "buffer_history_s",
+                self.buffer_history_s,
+                "must cover t_a_s + stale_state_s + cycle_deadline_s (the shift reads that far back)",
+            ));
+        }
+        if self.steering_max_rad > self.plausibility.max_abs_steering_rad {
+            return Err(field_err(
+                "steering_max_rad",
+                self.steering_max_rad,
+                "must not exceed plausibility.max_abs_steering_rad",
+            ));
+        }
+        build_estimator(&self.delay)?;
+        self.qp_params().validate()?;
+        Ok(())
+    }
+
+    pub fn qp_params(&self) -> QpParams {
+        QpParams {
+            horizon: self.horizon,
+            dt_s: self.dt_s,
+            k_delta_per_s: self.model.k_delta_per_s,
+            q_ac: self.q_ac,
+            r_ac: self.r_ac,
+            steering_max_rad: self.steering_max_rad,
+            rate_max_radps: self.steering_rate_max_radps,
+        }
+    }
+
+    pub fn envelope_limits(&self) -> EnvelopeLimits {
+        EnvelopeLimits {
+            steering_max_rad: self.steering_max_rad,
+            rate_max_radps: self.steering_rate_max_radps,
+            accel_min_mps2: self.accel_min_mps2,
+            accel_max_mps2: self.accel_max_mps2,
+            friction_mu: self.friction_mu,
+            wheelbase_m: self.model.wheelbase_m,
+            c_r: self.model.c_r,
+            safe_brake_mps2: self.mrm_decel_mps2,
+        }
+    }
+}
+
+/// `None` for `delay = "none"`.
+fn build_estimator(spec: &str) -> Result<Option<Box<dyn DelayEstimator + Send>>, EstimateError> {
+    if spec.trim() == "none" {
+        Ok(None)
+    } else {
+        from_spec(spec).map(Some)
+    }
+}
+
+/// When a pending plan's first slot starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FirstSlot {
+    At(u64),
+    OnCommit,
+}
+
+/// Estimator values at planning time, for telemetry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct FilterView {
+    prediction_s: f64,
+    p_s2: f64,
+    q_s2: f64,
+    r_s2: f64,
+    gamma: [f64; 2],
+}
+
+impl FilterView {
+    const NONE: Self = Self {
+        prediction_s: f64::NAN,
+        p_s2: f64::NAN,
+        q_s2: f64::NAN,
+        r_s2: f64::NAN,
+        gamma: [f64::NAN; 2],
+    };
+}
+
+/// A plan computed by [`GuardCore::plan`], not yet in the buffer.
+#[derive(Debug, Clone)]
+pub struct PendingPlan {
+    cycle_id: u64,
+    started_ns: u64,
+    planned_ns: u64,
+    state_stamp_ns: u64,
+    first_slot: FirstSlot,
+    commands: [PlanCommand; MAX_HORIZON],
+    len: usize,
+    source: CommandSource,
+    mode: GuardMode,
+    active_policy: [u8; ipc_schema::POLICY_NAME_CAPACITY],
+    tc_estimate_s: f64,
+    td_estimate_s: f64,
+    filter: FilterView,
+    qp: Option<QpReport>,
+    fault: Option<Fault>,
+    transition: Option<Transition>,
+    plan_clamps: u32,
+    shifted: Option<KinematicState>,
+}
+
+impl PendingPlan {
+    pub fn cycle_id(&self) -> u64 {
+        self.cycle_id
+    }
+    /// `t0`: when the cycle took its state (clock time).
+    pub fn started_ns(&self) -> u64 {
+        self.started_ns
+    }
+    /// Compute time measured on the clock by [`GuardCore::plan`] (0 on a simulated clock that
+    /// nothing advanced).
+    pub fn compute_ns(&self) -> u64 {
+        self.planned_ns.saturating_sub(self.started_ns)
+    }
+    /// Whether committing writes anything (not in minimum-risk mode).
+    pub fn has_plan(&self) -> bool {
+        self.len > 0
+    }
+    /// Start of the first slot (`None`: at commit, passthrough).
+    pub fn first_slot_ns(&self) -> Option<u64> {
+        match self.first_slot {
+            FirstSlot::At(t) => Some(t),
+            FirstSlot::OnCommit => None,
+        }
+    }
+    /// The commands to be written (after the envelope).
+    pub fn commands(&self) -> &[PlanCommand] {
+        &self.commands[..self.len]
+    }
+    pub fn mode(&self) -> GuardMode {
+        self.mode
+    }
+    /// The shifted state `x̃_0` (Plan B with a delay estimate only).
+    pub fn shifted_state(&self) -> Option<KinematicState> {
+        self.shifted
+    }
+    pub fn tc_estimate_s(&self) -> f64 {
+        self.tc_estimate_s
+    }
+}
+
+/// What one cycle did.
+#[derive(Debug, Clone)]
+pub struct CycleReport {
+    /// The per-cycle record (`ipc_schema::GuardTelemetry`).
+    pub telemetry: GuardTelemetry,
+    /// This cycle's measured computation time `t_c` (s).
+    pub tc_measured_s: f64,
+    pub mode: GuardMode,
+    /// The first fault seen this cycle (state, or the policy planned with / probed).
+    pub fault: Option<Fault>,
+    /// A mode switch this cycle.
+    pub transition: Option<Transition>,
+    /// The plan arrived after its first slot had started.
+    pub late: bool,
+    pub slots_written: usize,
+    /// Slots of this plan the envelope clamped.
+    pub plan_clamps: u32,
+    /// The plan's first command (after the envelope).
+    pub first_command: Option<PlanCommand>,
+    /// The QP's report (Plan B with a plan only).
+    pub qp: Option<QpReport>,
+}
+
+/// Running totals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CoreCounters {
+    pub cycles: u64,
+    pub plans_written: u64,
+    pub plan_clamps: u64,
+    pub qp_failures: u64,
+    pub estimator_rejections: u64,
+}
+
+/// The guard core. See the module docs.
+pub struct GuardCore {
+    cfg: GuardConfig,
+    model: KinematicParams,
+    primary: Box<dyn Policy>,
+    backup: Option<Box<dyn Policy>>,
+    estimator: Option<Box<dyn DelayEstimator + Send>>,
+    qp: StepResponseQp,
+    rollout: Rollout,
+    backup_rollout: Rollout,
+    watchdog: Watchdog,
+    shared: Arc<SharedPlan>,
+    fill_envelope: Envelope,
+    u_ref: [f64; MAX_HORIZON],
+    cycle_id: u64,
+    prev_tc_s: f64,
+    counters: CoreCounters,
+    dt_ns: u64,
+    t_a_ns: u64,
+}
+
+impl std::fmt::Debug for GuardCore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GuardCore")
+            .field("primary", &self.primary.name())
+            .field(
+                "backup",
+                &self.backup.as_ref().map(|b| b.name().to_string()),
+            )
+            .field("mode", &self.watchdog.mode())
+            .field("cycle_id", &self.cycle_id)
+            .finish_non_exhaustive()
+    }
+}
+
+impl GuardCore {
+    /// A core for `primary` (and an optional backup) with a validated `cfg`.
+    pub fn new(
+        cfg: GuardConfig,
+        primary: Box<dyn Policy>,
+        backup: Option<Box<dyn Policy>>,
+    ) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        let estimator = build_estimator(&cfg.delay)?;
+        let qp = StepResponseQp::new(cfg.qp_params())?;
+        let dt_ns = secs_to_ns(cfg.dt_s);
+        let history_ns = secs_to_ns(cfg.buffer_history_s);
+        // Each plan leaves at most one cut slot behind; plans come at most once per cycle.
+        let capacity =
+            (4 * history_ns.div_ceil(dt_ns.max(1)) as usize + 2 * cfg.horizon + 16).max(1024);
+        let shared = SharedPlan::new(PlanBuffer::new(capacity, history_ns, cfg.mrm_decel_mps2));
+        Ok(Self {
+            model: cfg.model.params(),
+            watchdog: Watchdog::new(WatchdogParams {
+                healthy_cycles_to_recover: cfg.healthy_cycles_to_recover,
+                stale_state_ns: secs_to_ns(cfg.stale_state_s),
+            }),
+            fill_envelope: Envelope::new(cfg.envelope_limits()),
+            t_a_ns: secs_to_ns(cfg.t_a_s),
+            dt_ns,
+            cfg,
+            primary,
+            backup,
+            estimator,
+            qp,
+            rollout: Rollout::default(),
+            backup_rollout: Rollout::default(),
+            shared,
+            u_ref: [0.0; MAX_HORIZON],
+            cycle_id: 0,
+            prev_tc_s: f64::NAN,
+            counters: CoreCounters::default(),
+        })
+    }
+
+    pub fn config(&self) -> &GuardConfig {
+        &self.cfg
+    }
+
+    /// The buffer shared with the pre-compensator.
+    pub fn shared_plan(&self) -> Arc<SharedPlan> {
+        self.shared.clone()
+    }
+
+    /// A pre-compensator on this core's buffer and envelope limits.
+    pub fn precompensator<S: CommandSink>(&self, sink: S) -> Precompensator<S> {
+        Precompensator::new(self.shared.clone(), self.cfg.envelope_limits(), sink)
+    }
+
+    pub fn mode(&self) -> GuardMode {
+        self.display_mode(self.watchdog.mode())
+    }
+
+    pub fn watchdog(&self) -> &Watchdog {
+        &self.watchdog
+    }
+
+    pub fn counters(&self) -> CoreCounters {
+        self.counters
+    }
+
+    pub fn primary_name(&self) -> &str {
+        self.primary.name()
+    }
+
+    pub fn backup_name(&self) -> Option<&str> {
+        self.backup.as_deref().map(|b| b.name())
+    }
+
+    /// The current `t̂_c` (s).
+    pub fn tc_estimate_s(&self) -> f64 {
+        self.tc_bound_s()
+    }
+
+    /// The delay spec in use.
+    pub fn delay_spec(&self) -> &str {
+        &self.cfg.delay
+    }
+
+    /// Replaces the primary policy (call between cycles: after a `commit`, before the next
+    /// `plan`). Returns the old one. The watchdog keeps its state: a guard in fallback still
+    /// needs `K` healthy cycles of the new primary. Check a candidate first with
+    /// [`GuardCore::check_policy`].
+    pub fn replace_primary(&mut self, policy: Box<dyn Policy>) -> Box<dyn Policy> {
+        tracing::info!(
+            from = self.primary.name(),
+            to = policy.name(),
+            "primary policy replaced"
+        );
+        std::mem::replace(&mut self.primary, policy)
+    }
+
+    /// Sets or clears the backup policy; returns the old one.
+    pub fn set_backup(&mut self, backup: Option<Box<dyn Policy>>) -> Option<Box<dyn Policy>> {
+        std::mem::replace(&mut self.backup, backup)
+    }
+
+    /// Health check of a policy (e.g. a swap candidate): one query on `state` with this
+    /// core's per-query deadline and validation.
+    pub fn check_policy(
+        &self,
+        policy: &mut dyn Policy,
+        state: &VehicleState,
+        clock: &dyn Clock,
+    ) -> Result<PolicyAnswer, Fault> {
+        if !state.is_finite() {
+            return Err(Fault::InvalidState);
+        }
+        let now = clock.now_ns();
+        let spec = RolloutSpec {
+            params: &self.model,
+            dt_s: self.cfg.dt_s,
+            horizon: 1,
+            start_ns: state.stamp_ns,
+            measured: state,
+            plausibility: &self.cfg.plausibility,
+            deadlines: Deadlines {
+                per_query_ns: secs_to_ns(self.cfg.query_deadline_s),
+                cycle_deadline_ns: now.saturating_add(secs_to_ns(self.cfg.cycle_deadline_s)),
+            },
+            cycle_id: self.cycle_id,
+        };
+        query_checked(policy, self.cycle_id, state, &spec, clock)
+    }
+
+    /// Changes the Eq. (5) weights at run time (rewrites the QP's `P`).
+    pub fn set_qp_weights(&mut self, q_ac: f64, r_ac: f64) -> Result<(), ConfigError> {
+        let mut cfg = self.cfg.clone();
+        cfg.q_ac = q_ac;
+        cfg.r_ac = r_ac;
+        cfg.validate()?;
+        self.qp.set_params(cfg.qp_params())?;
+        self.cfg = cfg;
+        Ok(())
+    }
+
+    /// Changes the delay estimator at run time (it starts without observations).
+    pub fn set_delay(&mut self, spec: &str) -> Result<(), ConfigError> {
+        self.estimator = build_estimator(spec)?;
+        self.cfg.delay = spec.to_string();
+        Ok(())
+    }
+
+    /// Live: [`GuardCore::plan`] then [`GuardCore::commit`] at `clock.now_ns()`.
+    pub fn cycle(&mut self, state: &VehicleState, clock: &dyn Clock) -> CycleReport {
+        let p = self.plan(state, clock);
+        let available = clock.now_ns();
+        self.commit(p, available)
+    }
+
+    /// Steps 1-5: the plan for `state`, computed at `clock.now_ns()`. Reads the buffer, does
+    /// not write it. See the module docs.
+    pub fn plan(&mut self, state: &VehicleState, clock: &dyn Clock) -> PendingPlan {
+        let t0 = clock.now_ns();
+        self.cycle_id += 1;
+        self.counters.cycles += 1;
+        let span = tracing::debug_span!("cycle", id = self.cycle_id);
+        let _enter = span.enter();
+
+        let plan_b = self.cfg.plan == PlanMode::PlanB;
+        let compensate = plan_b && self.estimator.is_some();
+        let tc_hat_s = if compensate { self.tc_bound_s() } else { 0.0 };
+        let td_hat_s = if compensate {
+            tc_hat_s + self.cfg.t_a_s
+        } else {
+            0.0
+        };
+        let filter = self.filter_view();
+        let mut pending = PendingPlan {
+            cycle_id: self.cycle_id,
+            started_ns: t0,
+            planned_ns: t0,
+            state_stamp_ns: state.stamp_ns,
+            first_slot: FirstSlot::OnCommit,
+            commands: [PlanCommand::default(); MAX_HORIZON],
+            len: 0,
+            source: CommandSource::MinimumRisk,
+            mode: GuardMode::MinimumRisk,
+            active_policy: [0; ipc_schema::POLICY_NAME_CAPACITY],
+            tc_estimate_s: tc_hat_s,
+            td_estimate_s: td_hat_s,
+            filter,
+            qp: None,
+            fault: None,
+            transition: None,
+            plan_clamps: 0,
+            shifted: None,
+        };
+        let before = self.watchdog.counters().transitions;
+
+        if let Err(f) = self.watchdog.check_state(state, t0) {
+            tracing::warn!(fault = %f, "state refused");
+            pending.fault = Some(f.clone());
+            let mode = self.watchdog.observe(&CycleHealth {
+                state: Some(f),
+                primary: None,
+                backup: None,
+            });
+            pending.mode = self.display_mode(mode);
+            pending.transition = self.new_transition(before);
+            pending.planned_ns = clock.now_ns();
+            return pending;
+        }
+        self.shared.set_measured_speed_mps(state.speed_mps);
+
+        // Step 2-3: where the plan starts and the state it starts from.
+        let first_slot_ns = t0.saturating_add(secs_to_ns(tc_hat_s));
+        let shift_to_ns = if compensate {
+            first_slot_ns.saturating_add(self.t_a_ns)
+        } else {
+            state.stamp_ns
+        };
+        let measured = kinematic_from_state(state);
+        let (x0, prev_cmd) = {
+            let buf = self.shared.buffer();
+            let x0 = if compensate {
+                let s = shift_state(
+                    &self.model,
+                    &measured,
+                    state.stamp_ns,
+                    shift_to_ns,
+                    self.t_a_ns,
+                    &buf,
+                    self.cfg.shift_substep_s,
+                );
+                pending.shifted = Some(s.state);
+                s.state
+            } else {
+                measured
+            };
+            let prev_at = if plan_b { first_slot_ns } else { t0 };
+            let prev = buf
+                .command_at(prev_at.saturating_sub(1))
+                .map(|c| (c.steering_rad, c.valid_from_ns));
+            (x0, prev)
+        };
+
+        // Step 4: rollouts (primary always: plan or recovery probe; backup when needed).
+        let deadlines = Deadlines {
+            per_query_ns: secs_to_ns(self.cfg.query_deadline_s),
+            cycle_deadline_ns: t0.saturating_add(secs_to_ns(self.cfg.cycle_deadline_s)),
+        };
+        let spec = RolloutSpec {
+            params: &self.model,
+            dt_s: self.cfg.dt_s,
+            horizon: if plan_b { self.cfg.horizon } else { 1 },
+            start_ns: shift_to_ns,
+            measured: state,
+            plausibility: &self.cfg.plausibility,
+            deadlines,
+            cycle_id: self.cycle_id,
+        };
+        let primary_res = run_policy(
+            plan_b,
+            &mut self.rollout,
+            &spec,
+            &x0,
+            state,
+            &mut *self.primary,
+            clock,
+        );
+        let has_backup = self.backup.is_some();
+        let backup_res = if self.watchdog.wants_backup(primary_res.is_ok(), has_backup) {
+            self.backup.as_deref_mut().map(|b| {
+                run_policy(
+                    plan_b,
+                    &mut self.backup_rollout,
+                    &spec,
+                    &x0,
+                    state,
+                    b,
+                    clock,
+                )
+            })
+        } else {
+            None
+        };
+        pending.fault = primary_res
+            .as_ref()
+            .err()
+            .cloned()
+            .or_else(|| backup_res.as_ref().and_then(|r| r.as_ref().err().cloned()));
+        if let Some(f) = &pending.fault {
+            tracing::debug!(fault = %f, "policy fault");
+        }
+        let mode = self.watchdog.observe(&CycleHealth {
+            state: None,
+            primary: Some(primary_res),
+            backup: backup_res,
+        });
+        pending.mode = self.display_mode(mode);
+        pending.transition = self.new_transition(before);
+
+        // Step 5: the plan of the mode in force.
+        let (source, use_backup) = match mode {
+            GuardMode::Primary | GuardMode::Passthrough => (
+                if plan_b {
+                    CommandSource::Primary
+                } else {
+                    CommandSource::Passthrough
+                },
+                false,
+            ),
+            GuardMode::Backup => (CommandSource::Backup, true),
+            GuardMode::MinimumRisk => {
+                pending.planned_ns = clock.now_ns();
+                return pending;
+            }
+        };
+        let name = if use_backup {
+            self.backup.as_deref().map_or("", |b| b.name())
+        } else {
+            self.primary.name()
+        };
+        pending.active_policy = ipc_schema::payload::name_to_bytes(name).unwrap_or_else(|| {
+            let mut b = [0u8; ipc_schema::POLICY_NAME_CAPACITY];
+            let n = name.len().min(b.len());
+            b[..n].copy_from_slice(&name.as_bytes()[..n]);
+            b
+        });
+        pending.source = source;
+        let rollout = if use_backup {
+            &self.backup_rollout
+        } else {
+            &self.rollout
+        };
+        self.fill_envelope.set_last(prev_cmd);
+        if plan_b {
+            let n = rollout.len();
+            rollout.steering_into(&mut self.u_ref[..n]);
+            let u_start = x0.delta_a_rad;
+            let u_prev = prev_cmd.map_or(u_start, |(s, _)| s);
+            let report = match self.qp.solve(&self.u_ref[..n], u_start, u_prev) {
+                Ok(r) => r,
+                Err(e) => {
+                    // Only a length mismatch can get here (n < N after a fault): keep û.
+                    tracing::error!(error = %e, "QP not run");
+                    self.qp.feasible_fallback(&self.u_ref[..n], u_prev);
+                    QpReport {
+                        status: QpStatus::Failed,
+                        iterations: 0,
+                        solve_time_s: 0.0,
+                        cost: f64::NAN,
+                    }
+                }
+            };
+            if report.status == QpStatus::Failed {
+                self.counters.qp_failures += 1;
+            }
+            pending.qp = Some(report);
+            let u = self.qp.solution();
+            let states = rollout.states();
+            for k in 0..n {
+                let speed = states[k]
+                    .v_mps
+                    .max(states[k + 1].v_mps)
+                    .max(state.speed_mps.abs());
+                let valid_from = first_slot_ns.saturating_add(self.dt_ns.saturating_mul(k as u64));
+                let v = self.fill_envelope.apply(
+                    EnvelopeCommand {
+                        steering_rad: u[k],
+                        accel_mps2: rollout.actions()[k].accel_mps2,
+                    },
+                    valid_from,
+                    speed,
+                );
+                pending.plan_clamps += u32::from(v.clamped);
+                pending.commands[k] = PlanCommand {
+                    steering_rad: v.command.steering_rad,
+                    accel_mps2: v.command.accel_mps2,
+                    speed_mps: speed,
+                };
+            }
+            pending.len = n;
+            pending.first_slot = FirstSlot::At(first_slot_ns);
+        } else {
+            let a = rollout.actions()[0];
+            // Valid from the commit; the envelope's rate bound is measured from the start of
+            // this cycle, the earliest the command can be valid.
+            let v = self.fill_envelope.apply(
+                EnvelopeCommand {
+                    steering_rad: a.steering_rad,
+                    accel_mps2: a.accel_mps2,
+                },
+                t0,
+                state.speed_mps.abs(),
+            );
+            pending.plan_clamps += u32::from(v.clamped);
+            let c = PlanCommand {
+                steering_rad: v.command.steering_rad,
+                accel_mps2: v.command.accel_mps2,
+                speed_mps: state.speed_mps.abs(),
+            };
+            pending.commands[..self.cfg.horizon].fill(c);
+            pending.len = self.cfg.horizon;
+            pending.first_slot = FirstSlot::OnCommit;
+        }
+        pending.planned_ns = clock.now_ns();
+        pending
+    }
+
+    /// Steps 6-7: writes `plan` into the buffer as available at `available_ns`, takes
+    /// `t_c = available_ns - t0`, updates the estimator, returns the cycle's record.
+    pub fn commit(&mut self, plan: PendingPlan, available_ns: u64) -> CycleReport {
+        let span = tracing::debug_span!("cycle", id = plan.cycle_id);
+        let _enter = span.enter();
+        let tc_s = diff_s(available_ns, plan.started_ns).max(0.0);
+        let mut late = false;
+        let mut slots_written = 0;
+        if plan.has_plan() {
+            let first = match plan.first_slot {
+                FirstSlot::At(t) => t,
+                FirstSlot::OnCommit => available_ns,
+            };
+            let outcome = self.shared.buffer().write_plan(
+                first,
+                self.dt_ns,
+                plan.commands(),
+                plan.source,
+                available_ns,
+            );
+            match outcome {
+                Ok(o) => {
+                    late = o.late;
+                    slots_written = o.slots_written;
+                    self.counters.plans_written += 1;
+                    if late {
+                        tracing::debug!(tc_s, tc_hat_s = plan.tc_estimate_s, "late plan");
+                    }
+                }
+                // The envelope made every command finite, so this is a bug, not an input.
+                Err(e) => tracing::error!(error = %e, "plan not written"),
+            }
+            if let Some(est) = self.estimator.as_mut() {
+                if let Err(e) = est.observe(tc_s) {
+                    self.counters.estimator_rejections += 1;
+                    tracing::warn!(error = %e, "estimator refused t_c");
+                }
+            }
+        }
+        self.counters.plan_clamps += u64::from(plan.plan_clamps);
+
+        let wd = self.watchdog.counters();
+        let tick = self.shared.stats();
+        let late_plans = self.shared.buffer().late_plans();
+        let qp = plan.qp;
+        let telemetry = GuardTelemetry {
+            cycle_id: plan.cycle_id,
+            state_stamp_ns: plan.state_stamp_ns,
+            tc_observed_s: self.prev_tc_s,
+            tc_estimate_s: plan.tc_estimate_s,
+            td_estimate_s: plan.td_estimate_s,
+            filter_prediction_s: plan.filter.prediction_s,
+            filter_p_s2: plan.filter.p_s2,
+            filter_q_s2: plan.filter.q_s2,
+            filter_r_s2: plan.filter.r_s2,
+            filter_gamma: plan.filter.gamma,
+            qp_solve_time_s: qp.map_or(0.0, |r| r.solve_time_s),
+            qp_iterations: qp.map_or(0, |r| r.iterations),
+            qp_status: match qp.map(|r| r.status) {
+                Some(QpStatus::Solved) => GuardTelemetry::QP_SOLVED,
+                Some(QpStatus::AlmostSolved) => GuardTelemetry::QP_ALMOST_SOLVED,
+                _ => GuardTelemetry::QP_FAILED,
+            },
+            mode: plan.mode as u32,
+            fallback_count: wd.fallbacks,
+            late_plans,
+            clamped_commands: self.counters.plan_clamps + tick.clamped,
+            active_policy: plan.active_policy,
+        };
+        self.prev_tc_s = tc_s;
+        tracing::trace!(
+            tc_s,
+            tc_hat_s = plan.tc_estimate_s,
+            mode = ?plan.mode,
+            late,
+            "cycle committed"
+        );
+        CycleReport {
+            telemetry,
+            tc_measured_s: tc_s,
+            mode: plan.mode,
+            fault: plan.fault.clone(),
+            transition: plan.transition.clone(),
+            late,
+            slots_written,
+            plan_clamps: plan.plan_clamps,
+            first_command: plan.commands().first().copied(),
+            qp,
+        }
+    }
+
+    fn tc_bound_s(&self) -> f64 {
+        match &self.estimator {
+            Some(e) => {
+                let b = e.bound_s();
+                // A broken estimator must not make the plan start in the past or never: fall
+                // back to the cycle deadline, the longest a cycle may take.
+                if b.is_finite() && b >= 0.0 {
+                    b
+                } else {
+                    self.cfg.cycle_deadline_s
+                }
+            }
+            None => 0.0,
+        }
+    }
+
+    fn filter_view(&self) -> FilterView {
+        let Some(e) = &self.estimator else {
+            return FilterView::NONE;
+        };
+        match e.internals().influence {
+            Some(s) => FilterView {
+                prediction_s: s.prediction_s.unwrap_or(f64::NAN),
+                p_s2: s.p_prior.unwrap_or(f64::NAN),
+                q_s2: s.q,
+                r_s2: s.r,
+                gamma: s.gamma,
+            },
+            None => FilterView::NONE,
+        }
+    }
+
+    /// The transition made since the watchdog had made `before` transitions.
+    fn new_transition(&self, before: u64) -> Option<Transition> {
+        if self.watchdog.counters().transitions > before {
+            self.watchdog.last_transition().cloned()
+        } else {
+            None
+        }
+    }
+
+    fn display_mode(&self, m: GuardMode) -> GuardMode {
+        match (m, self.cfg.plan) {
+            (GuardMode::Primary, PlanMode::Passthrough) => GuardMode::Passthrough,
+            (GuardMode::Passthrough, PlanMode::PlanB) => GuardMode::Primary,
+            (m, _) => m,
+        }
+    }
+}
+
+/// Plan B: the N-step rollout from the shifted state. Passthrough: one query on the raw
+/// measured state (stored as a one-step rollout).
+fn run_policy(
+    plan_b: bool,
+    rollout: &mut Rollout,
+    spec: &RolloutSpec<'_>,
+    x0: &KinematicState,
+    raw: &VehicleState,
+    policy: &mut dyn Policy,
+    clock: &dyn Clock,
+) -> Result<(), Fault> {
+    if plan_b {
+        rollout.run(spec, x0, policy, clock)
+    } else {
+        let a = query_checked(policy, spec.cycle_id, raw, spec, clock)?;
+        rollout.set_single(kinematic_from_state(raw), a, spec.params, spec.dt_s);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::SimClock;
+    use crate::policy::{Behaviour, InProcess, PolicyFault, ScriptedPolicy};
+    use crate::precompensator::RecordingSink;
+    use plant::kinematic::step_with_lag;
+    use std::collections::VecDeque;
+
+    const MS: u64 = 1_000_000;
+
+    /// Lane keeping towards y = 0 on a straight road, speed hold.
+    fn lane_keep(s: &VehicleState) -> PolicyAnswer {
+        PolicyAnswer {
+            steering_rad: (-0.04 * s.y_m - 0.5 * s.yaw_rad.sin()).clamp(-0.3, 0.3),
+            accel_mps2: 0.5 * (20.0 - s.speed_mps),
+        }
+    }
+
+    fn state_at(k: &KinematicState, t_ns: u64) -> VehicleState {
+        VehicleState {
+            stamp_ns: t_ns,
+            seq: t_ns / MS,
+            x_m: k.x_m,
+            y_m: k.y_m,
+            yaw_rad: k.yaw_rad,
+            speed_mps: k.v_mps,
+            steering_actual_rad: k.delta_a_rad,
+            ..Default::default()
+        }
+    }
+
+    fn cfg(delay: &str) -> GuardConfig {
+        GuardConfig {
+            delay: delay.into(),
+            t_a_s: 0.02,
+            ..GuardConfig::default()
+        }
+    }
+
+    /// A kinematic plant (Eq. 1 with lag, 1 ms steps, `t_a` transport queue), the guard core and
+    /// a 1 kHz pre-compensator on one simulated clock, planning every 40 ms with `t_c` drawn
+    /// from `tc_of_cycle`.
+    struct Loop {
+        clock: SimClock,
+        core: GuardCore,
+        pre: Precompensator<RecordingSink>,
+        plant: KinematicState,
+        queue: VecDeque<(u64, f64, f64)>,
+        applied: (f64, f64),
+        t_ns: u64,
+        pending: Option<(PendingPlan, u64)>,
+        reports: Vec<CycleReport>,
+        /// (time of x̃_0, x̃_0) for every Plan-B cycle.
+        predictions: Vec<(u64, KinematicState)>,
+        /// Largest |plant - prediction| position error at the predicted time, m.
+        max_prediction_error_m: f64,
+    }
+
+    impl Loop {
+        fn new(core: GuardCore, y0_m: f64) -> Self {
+            let pre = core.precompensator(RecordingSink::default());
+            Self {
+                clock: SimClock::new(0),
+                core,
+                pre,
+                plant: KinematicState {
+                    y_m: y0_m,
+                    v_mps: 20.0,
+                    ..Default::default()
+                },
+                queue: VecDeque::new(),
+                applied: (0.0, 0.0),
+                t_ns: 0,
+                pending: None,
+                reports: Vec::new(),
+                predictions: Vec::new(),
+                max_prediction_error_m: 0.0,
+            }
+        }
+
+        fn run(&mut self, steps_ms: u64, tc_of_cycle: &mut dyn FnMut(u64) -> u64) {
+            let p = self.core.config().model.params();
+            let t_a = secs_to_ns(self.core.config().t_a_s);
+            for _ in 0..steps_ms {
+                let t = self.t_ns;
+                self.clock.set_ns(t);
+                if self.pending.is_none() && t.is_multiple_of(40 * MS) {
+                    let plan = self.core.plan(&state_at(&self.plant, t), &self.clock);
+                    if let (Some(x0), Some(first)) = (plan.shifted_state(), plan.first_slot_ns()) {
+                        self.predictions.push((first + t_a, x0));
+                    }
+                    let tc = tc_of_cycle(plan.cycle_id());
+                    self.pending = Some((plan, t + tc));
+                }
+                if let Some((_, ready)) = &self.pending {
+                    if t >= *ready {
+                        let (plan, ready) = self.pending.take().unwrap();
+                        self.reports.push(self.core.commit(plan, ready));
+                    }
+                }
+                if let Some(c) = self.pre.tick(t) {
+                    self.queue
+                        .push_back((t + t_a, c.steering_rad, c.accel_mps2));
+                }
+                while self.queue.front().is_some_and(|q| q.0 <= t) {
+                    let (_, s, a) = self.queue.pop_front().unwrap();
+                    self.applied = (s, a);
+                }
+                if let Some(&(_, x0)) = self.predictions.iter().find(|(tp, _)| *tp == t) {
+                    let e = (x0.x_m - self.plant.x_m).hypot(x0.y_m - self.plant.y_m);
+                    self.max_prediction_error_m = self.max_prediction_error_m.max(e);
+                }
+                self.plant = step_with_lag(&p, &self.plant, self.applied.0, self.applied.1, 0.001);
+                self.t_ns += MS;
+            }
+        }
+    }
+
+    fn core_with(cfg: GuardConfig, primary: Box<dyn Policy>) -> GuardCore {
+        GuardCore::new(cfg, primary, None).unwrap()
+    }
+
+    #[test]
+    fn default_config_is_valid_and_round_trips_through_toml() {
+        let c = GuardConfig::default();
+        c.validate().unwrap();
+        let text = c.to_toml_string();
+        assert_eq!(GuardConfig::from_toml_str(&text).unwrap(), c);
+        let partial = GuardConfig::from_toml_str(
+            "horizon = 20\nplan = \"passthrough\"\ndelay = \"constant:0.05\"\n[model]\nk_delta_per_s = 12.0\n",
+        )
+        .unwrap();
+        assert_eq!(partial.horizon, 20);
+        assert_eq!(partial.plan, PlanMode::Passthrough);
+        assert_eq!(partial.model.k_delta_per_s, 12.0);
+        assert_eq!(partial.model.wheelbase_m, 3.0);
+    }
+
+    #[test]
+    fn config_errors_name_the_field_or_line() {
+        let e = GuardConfig::from_toml_str("dt_s = 0.04\nhorizn = 8\n").unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("horizn") && msg.contains("line 2"), "{msg}");
+        let e = GuardConfig::from_toml_str("q_ac = -1.0").unwrap_err();
+        assert!(e.to_string().contains("q_ac"), "{e}");
+        let e = GuardConfig::from_toml_str("horizon = 0").unwrap_err();
+        assert!(e.to_string().contains("horizon"), "{e}");
+        let e = GuardConfig::from_toml_str("delay = \"influenza\"").unwrap_err();
+        assert!(e.to_string().contains("delay"), "{e}");
+        let e = GuardConfig::from_toml_str("plan = \"c\"").unwrap_err();
+        assert!(e.to_string().contains("plan"), "{e}");
+        let e = GuardConfig::from_toml_str("[model]\nk_delta_per_s = 0.0").unwrap_err();
+        assert!(e.to_string().contains("model.k_delta_per_s"), "{e}");
+        let e = GuardConfig::from_toml_str("mrm_decel_mps2 = 9.0").unwrap_err();
+        assert!(e.to_string().contains("mrm_decel_mps2"), "{e}");
+    }
+
+    #[test]
+    fn shifted_state_predicts_the_plant_at_t_plus_td() {
+        // The guard's model is the plant's, t_c equals its bound: x̃_0 must be where the plant
+        // is at t0 + t̂_c + t_a (up to the integrators' sub-step difference).
+        let core = core_with(
+            cfg("constant:0.01"),
+            Box::new(InProcess::new("lk", lane_keep)),
+        );
+        let mut l = Loop::new(core, 1.0);
+        l.run(3_000, &mut |_| 10 * MS);
+        assert!(l.predictions.len() > 70);
+        assert!(
+            l.max_prediction_error_m < 2e-3,
+            "prediction error {} m",
+            l.max_prediction_error_m
+        );
+        assert!(l.reports.iter().all(|r| !r.late), "t_c = t̂_c is on time");
+        // The closed loop converges to the lane centre.
+        assert!(l.plant.y_m.abs() < 0.05, "y = {}", l.plant.y_m);
+        let r = l.reports.last().unwrap();
+        assert_eq!(r.mode, GuardMode::Primary);
+        assert_eq!(r.telemetry.qp_status, GuardTelemetry::QP_SOLVED);
+        assert!((r.telemetry.tc_estimate_s - 0.01).abs() < 1e-12);
+        assert!((r.telemetry.td_estimate_s - 0.03).abs() < 1e-12);
+        assert!((r.telemetry.tc_observed_s - 0.01).abs() < 1e-12);
+        assert_eq!(r.telemetry.active_policy_name(), "lk");
+        assert_eq!(r.telemetry.late_plans, 0);
+    }
+
+    #[test]
+    fn plans_later_than_the_bound_are_late_and_counted() {
+        let core = core_with(
+            cfg("constant:0.01"),
+            Box::new(InProcess::new("lk", lane_keep)),
+        );
+        let mut l = Loop::new(core, 1.0);
+        // Every third cycle takes 25 ms against a 10 ms bound.
+        l.run(1_200, &mut |c| if c % 3 == 0 { 25 * MS } else { 10 * MS });
+        let late: Vec<bool> = l.reports.iter().map(|r| r.late).collect();
+        assert_eq!(late.iter().filter(|&&x| x).count(), l.reports.len() / 3);
+        for r in &l.reports {
+            assert_eq!(r.late, r.telemetry.cycle_id % 3 == 0);
+        }
+        assert_eq!(
+            l.reports.last().unwrap().telemetry.late_plans,
+            (l.reports.len() / 3) as u64
+        );
+        // Late plans lose only their past: 15 ms of the first slot.
+        let r = l.reports.iter().find(|r| r.late).unwrap();
+        assert_eq!(r.slots_written, 8);
+    }
+
+    #[test]
+    fn influence_tracks_the_measured_compute_time() {
+        let core = core_with(cfg("influence"), Box::new(InProcess::new("lk", lane_keep)));
+        let mut l = Loop::new(core, 0.5);
+        l.run(8_000, &mut |c| (8 + c % 3) * MS);
+        let r = l.reports.last().unwrap();
+        // A bound above the samples it has seen, far below the 0.2 s prior.
+        assert!(
+            r.telemetry.tc_estimate_s >= 0.008,
+            "{}",
+            r.telemetry.tc_estimate_s
+        );
+        assert!(
+            r.telemetry.tc_estimate_s < 0.05,
+            "{}",
+            r.telemetry.tc_estimate_s
+        );
+        assert!(r.telemetry.filter_prediction_s.is_finite());
+        assert!(
+            l.max_prediction_error_m < 0.05,
+            "{}",
+            l.max_prediction_error_m
+        );
+    }
+
+    #[test]
+    fn a_dead_primary_without_backup_brakes_to_a_stop_and_recovers_after_k_cycles() {
+        let mut c = cfg("constant:0.01");
+        c.healthy_cycles_to_recover = 3;
+        let pol = ScriptedPolicy::new("lk", lane_keep).during(
+            10,
+            40,
+            Behaviour::Fault(PolicyFault::Dead),
+        );
+        let core = core_with(c, Box::new(pol));
+        let mut l = Loop::new(core, 0.2);
+        l.run(9 * 40, &mut |_| 10 * MS);
+        let safe_end = l.core.shared_plan().buffer().safe_end_ns();
+        l.run(31 * 40, &mut |_| 10 * MS);
+        let r10 = &l.reports[9];
+        assert_eq!(r10.telemetry.cycle_id, 10);
+        assert_eq!(
+            r10.mode,
+            GuardMode::MinimumRisk,
+            "fallback in the faulty cycle"
+        );
+        assert_eq!(r10.fault, Some(Fault::Policy(PolicyFault::Dead)));
+        assert_eq!(r10.slots_written, 0);
+        assert_eq!(r10.telemetry.fallback_count, 1);
+        // The buffer is not written while in minimum risk...
+        assert_eq!(l.core.shared_plan().buffer().safe_end_ns(), safe_end);
+        // ...and the car comes to a stop (31 cycles = 1.24 s: 20 m/s at 4 m/s^2 needs 5 s,
+        // so check the deceleration instead).
+        assert!(l.plant.v_mps < 20.0 - 4.0 * 0.8, "v = {}", l.plant.v_mps);
+        let stats = l.core.shared_plan().stats();
+        assert!(stats.minimum_risk_ticks > 800);
+        // Recovery: healthy from cycle 41, primary again at cycle 43 (K = 3).
+        l.run(6 * 40, &mut |_| 10 * MS);
+        let mode_of = |id: u64| {
+            l.reports
+                .iter()
+                .find(|r| r.telemetry.cycle_id == id)
+                .unwrap()
+                .mode
+        };
+        assert_eq!(mode_of(42), GuardMode::MinimumRisk);
+        assert_eq!(mode_of(43), GuardMode::Primary);
+        let t = l
+            .reports
+            .iter()
+            .find(|r| r.telemetry.cycle_id == 43)
+            .unwrap()
+            .transition
+            .clone()
+            .unwrap();
+        assert_eq!(
+            (t.from, t.to, t.cause),
+            (GuardMode::MinimumRisk, GuardMode::Primary, None)
+        );
+    }
+
+    #[test]
+    fn a_slow_primary_hands_over_to_the_backup() {
+        let clock_shared = SimClock::new(0);
+        let mut c = cfg("constant:0.01");
+        c.query_deadline_s = 0.001;
+        c.healthy_cycles_to_recover = 2;
+        // 2 ms per query in cycles 5..=8 (the loop's clock is re-set every step, so the latency
+        // only shows inside a cycle).
+        let primary = ScriptedPolicy::new("primary", lane_keep)
+            .with_clock(clock_shared.clone(), 0)
+            .during(
+                5,
+                8,
+                Behaviour::Slow {
+                    per_query_ns: 2 * MS,
+                },
+            );
+        let backup = InProcess::new("backup", |s: &VehicleState| PolicyAnswer {
+            steering_rad: (-0.02 * s.y_m).clamp(-0.1, 0.1),
+            accel_mps2: 0.0,
+        });
+        let core = GuardCore::new(c, Box::new(primary), Some(Box::new(backup))).unwrap();
+        let mut l = Loop::new(core, 0.5);
+        l.clock = clock_shared;
+        l.run(14 * 40, &mut |_| 10 * MS);
+        let modes: Vec<GuardMode> = l.reports.iter().map(|r| r.mode).collect();
+        assert_eq!(modes[3], GuardMode::Primary);
+        assert_eq!(modes[4], GuardMode::Backup);
+        assert_eq!(
+            l.reports[4].fault,
+            Some(Fault::Policy(PolicyFault::Timeout))
+        );
+        assert_eq!(l.reports[4].telemetry.active_policy_name(), "backup");
+        assert!(modes[4..=7].iter().all(|&m| m == GuardMode::Backup));
+        assert_eq!(
+            modes[8],
+            GuardMode::Backup,
+            "one healthy cycle is not enough"
+        );
+        assert_eq!(modes[9], GuardMode::Primary);
+        assert_eq!(l.reports[9].telemetry.fallback_count, 1);
+        // The backup's plan was executed.
+        let log = l.pre.sink().commands.lock().unwrap();
+        assert!(log.iter().any(|c| c.source == CommandSource::Backup as u32));
+    }
+
+    #[test]
+    fn a_cycle_over_its_deadline_is_a_fault() {
+        let clock = SimClock::new(0);
+        let mut c = cfg("constant:0.01");
+        c.cycle_deadline_s = 0.01;
+        c.query_deadline_s = 0.005;
+        let pol = ScriptedPolicy::new("p", lane_keep).with_clock(clock.clone(), 2 * MS);
+        let mut core = core_with(c, Box::new(pol));
+        let s = state_at(&KinematicState::default(), 0);
+        let r = core.cycle(&s, &clock);
+        assert_eq!(r.fault, Some(Fault::CycleOverrun));
+        assert_eq!(r.mode, GuardMode::MinimumRisk);
+        assert!(r.tc_measured_s > 0.01);
+    }
+
+    #[test]
+    fn a_stale_or_broken_state_is_minimum_risk() {
+        let clock = SimClock::new(500 * MS);
+        let mut core = core_with(
+            cfg("constant:0.01"),
+            Box::new(InProcess::new("lk", lane_keep)),
+        );
+        let s = state_at(&KinematicState::default(), 300 * MS);
+        let r = core.cycle(&s, &clock);
+        assert!(
+            matches!(r.fault, Some(Fault::StaleState { .. })),
+            "{:?}",
+            r.fault
+        );
+        assert_eq!(r.mode, GuardMode::MinimumRisk);
+        assert_eq!(r.slots_written, 0);
+        let mut bad = state_at(&KinematicState::default(), 500 * MS);
+        bad.yaw_rad = f64::NAN;
+        assert_eq!(core.cycle(&bad, &clock).fault, Some(Fault::InvalidState));
+    }
+
+    #[test]
+    fn invalid_answers_never_reach_the_buffer() {
+        let clock = SimClock::new(0);
+        let pol = ScriptedPolicy::new("p", lane_keep).during(
+            2,
+            2,
+            Behaviour::Answer(PolicyAnswer {
+                steering_rad: f64::NAN,
+                accel_mps2: 0.0,
+            }),
+        );
+        let mut core = core_with(cfg("constant:0.01"), Box::new(pol));
+        let s = state_at(
+            &KinematicState {
+                v_mps: 10.0,
+                ..Default::default()
+            },
+            0,
+        );
+        assert_eq!(core.cycle(&s, &clock).mode, GuardMode::Primary);
+        let r = core.cycle(&s, &clock);
+        assert!(matches!(
+            r.fault,
+            Some(Fault::Policy(PolicyFault::Invalid(_)))
+        ));
+        assert!(core
+            .shared_plan()
+            .buffer()
+            .slots()
+            .iter()
+            .all(|s| s.command.steering_rad.is_finite()));
+    }
+
+    #[test]
+    fn passthrough_forwards_the_raw_command_from_the_commit() {
+        let mut c = cfg("constant:0.01");
+        c.plan = PlanMode::Passthrough;
+        let core = core_with(c, Box::new(InProcess::new("lk", lane_keep)));
+        let mut l = Loop::new(core, 1.0);
+        l.run(41, &mut |_| 15 * MS);
+        let r = &l.reports[0];
+        assert_eq!(r.mode, GuardMode::Passthrough);
+        assert!(r.qp.is_none());
+        // The policy's answer on the measured state at t = 0, valid from t_c = 15 ms.
+        let want = lane_keep(&state_at(
+            &KinematicState {
+                y_m: 1.0,
+                v_mps: 20.0,
+                ..Default::default()
+            },
+            0,
+        ));
+        let first = r.first_command.unwrap();
+        assert!((first.steering_rad - want.steering_rad).abs() < 1e-15);
+        let log = l.pre.sink().commands.lock().unwrap();
+        assert_eq!(log.len(), 41 - 15);
+        assert_eq!(log[0].valid_from_ns, 15 * MS);
+        assert_eq!(log[0].source, CommandSource::Passthrough as u32);
+        assert!(!r.late, "passthrough plans start at their commit");
+    }
+
+    #[test]
+    fn delay_none_neither_shifts_nor_waits() {
+        let core = core_with(cfg("none"), Box::new(InProcess::new("lk", lane_keep)));
+        let mut l = Loop::new(core, 1.0);
+        l.run(200, &mut |_| 10 * MS);
+        assert!(l.predictions.is_empty(), "no shift");
+        let r = &l.reports[0];
+        assert_eq!(r.telemetry.tc_estimate_s, 0.0);
+        assert_eq!(r.telemetry.td_estimate_s, 0.0);
+        assert!(r.late, "plans start at t0, so they are late by t_c");
+        assert!(r.telemetry.filter_prediction_s.is_nan());
+        assert_eq!(r.telemetry.qp_status, GuardTelemetry::QP_SOLVED);
+    }
+
+    #[test]
+    fn plan_b_keeps_a_loop_stable_that_delays_make_oscillate() {
+        // A lane-keeping policy that is well damped without delays (poles at about -4 and -9
+        // rad/s at 20 m/s) meets t_c = 30 ms, t_a = 30 ms and the 30 1/s steering lag. Passed
+        // through unguarded it ends in a limit cycle (bounded only by the envelope's friction
+        // limit); behind Plan B it settles. Same policy, same delays.
+        let late_rms = |plan: PlanMode| {
+            let mut c = cfg("constant:0.03");
+            c.plan = plan;
+            c.t_a_s = 0.03;
+            c.steering_rate_max_radps = 10.0;
+            let stiff = |s: &VehicleState| PolicyAnswer {
+                steering_rad: (-0.3 * s.y_m - 2.0 * s.yaw_rad.sin()).clamp(-0.4, 0.4),
+                accel_mps2: 0.0,
+            };
+            let core = core_with(c, Box::new(InProcess::new("stiff", stiff)));
+            let mut l = Loop::new(core, 2.0);
+            l.run(2_000, &mut |_| 30 * MS);
+            let mut sum_sq = 0.0;
+            for _ in 0..50 {
+                l.run(40, &mut |_| 30 * MS);
+                sum_sq += l.plant.y_m * l.plant.y_m;
+            }
+            (sum_sq / 50.0).sqrt()
+        };
+        let b = late_rms(PlanMode::PlanB);
+        let raw = late_rms(PlanMode::Passthrough);
+        assert!(raw > 0.02, "passthrough should oscillate: RMS {raw} m");
+        assert!(
+            b < 0.1 * raw,
+            "RMS lateral error over 2-4 s: plan B {b} m, passthrough {raw} m"
+        );
+    }
+
+    #[test]
+    fn swap_checks_and_replaces_at_a_cycle_boundary() {
+        let clock = SimClock::new(0);
+        let mut core = core_with(
+            cfg("constant:0.01"),
+            Box::new(InProcess::new("a", lane_keep)),
+        );
+        let s = state_at(
+            &KinematicState {
+                v_mps: 5.0,
+                ..Default::default()
+            },
+            0,
+        );
+        let mut bad = ScriptedPolicy::new("bad", lane_keep).during(
+            0,
+            u64::MAX,
+            Behaviour::Fault(PolicyFault::CannotAct),
+        );
+        assert_eq!(
+            core.check_policy(&mut bad, &s, &clock),
+            Err(Fault::Policy(PolicyFault::CannotAct))
+        );
+        let mut good = InProcess::new("b", lane_keep);
+        assert!(core.check_policy(&mut good, &s, &clock).is_ok());
+        core.cycle(&s, &clock);
+        let old = core.replace_primary(Box::new(good));
+        assert_eq!(old.name(), "a");
+        let r = core.cycle(&s, &clock);
+        assert_eq!(r.telemetry.active_policy_name(), "b");
+        core.set_qp_weights(3.0, 0.1).unwrap();
+        assert!(core.set_qp_weights(-1.0, 0.1).is_err());
+        assert_eq!(core.config().q_ac, 3.0);
+        core.set_delay("rfc6298").unwrap();
+        assert_eq!(core.delay_spec(), "rfc6298");
+        assert!(core.set_delay("nope").is_err());
+    }
+
+    #[test]
+    fn the_core_is_send() {
+        fn is_send<T: Send>() {}
+        is_send::<GuardCore>();
+        is_send::<PendingPlan>();
+    }
+}

@@ -4,7 +4,11 @@
 //!   (`half_width + margin_m`); one event when it leaves, one when it is back.
 //! - **Loss of control** (a spin or a slide): `|slip angle|` or `|heading error|` beyond its
 //!   threshold while moving faster than `min_speed_mps` (slip is meaningless at standstill);
-//!   one event per episode, re-armed when both are back under the thresholds.
+//!   one event per episode, re-armed when both are back under the thresholds. By default the
+//!   slip is the body slip angle `atan2(v_y, v_x)` of the state. A car turning slowly at full
+//!   lock has a body slip without sliding at all (`atan(l_r tan(delta) / L)` at the centre of
+//!   mass: up to 0.39 rad for the Prius preset); [`EventDetector::with_vehicle`] subtracts that
+//!   geometric part so only sliding counts.
 //! - **Lap completed**: the net forward progress along the track since the start of the run
 //!   passes another whole lap length. Progress is the sum of wrapped arc-length changes, so
 //!   driving backwards subtracts and a lap needs a full loop in the track's direction; a jump of
@@ -15,6 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::sim::PlantState;
 use crate::track::{Projection, Track};
+use crate::vehicle::{ModelKind, VehicleParams};
 
 /// Thresholds of the event detector.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -84,6 +89,7 @@ pub enum EventKind {
     },
     LossOfControl {
         s_m: f64,
+        /// The slip judged (net of the geometric part with [`EventDetector::with_vehicle`]).
         slip_angle_rad: f64,
         heading_error_rad: f64,
     },
@@ -110,6 +116,8 @@ pub struct EventDetector {
     lap_start_ns: u64,
     off_track: bool,
     out_of_control: bool,
+    /// `l_r / L` of the vehicle for the geometric (no-slide) body slip; 0 when unknown.
+    no_slide_slip_ratio: f64,
 }
 
 impl EventDetector {
@@ -122,7 +130,24 @@ impl EventDetector {
             lap_start_ns: 0,
             off_track: false,
             out_of_control: false,
+            no_slide_slip_ratio: 0.0,
         }
+    }
+
+    /// Judges slip net of the body slip the vehicle has without sliding,
+    /// `atan(l_r tan(delta_a) / L)` (zero for the kinematic model, whose reference point does
+    /// not slip).
+    pub fn with_vehicle(mut self, vehicle: &VehicleParams) -> Self {
+        self.no_slide_slip_ratio = match vehicle.model {
+            ModelKind::Dynamic => vehicle.lr_m / vehicle.wheelbase_m(),
+            ModelKind::Kinematic => 0.0,
+        };
+        self
+    }
+
+    /// The slip angle the loss-of-control rule judges (see [`EventDetector::with_vehicle`]).
+    pub fn sliding_slip_rad(&self, state: &PlantState) -> f64 {
+        state.slip_angle_rad - (self.no_slide_slip_ratio * state.steering_actual_rad.tan()).atan()
     }
 
     pub fn config(&self) -> &EventConfig {
@@ -201,10 +226,11 @@ impl EventDetector {
             });
         }
 
+        let slip = self.sliding_slip_rad(state);
         let lost = state.speed_mps > self.cfg.min_speed_mps
-            && (state.slip_angle_rad.abs() > self.cfg.max_slip_angle_rad
+            && (slip.abs() > self.cfg.max_slip_angle_rad
                 || p.heading_error_rad.abs() > self.cfg.max_heading_error_rad);
-        let recovered = state.slip_angle_rad.abs() <= self.cfg.max_slip_angle_rad
+        let recovered = slip.abs() <= self.cfg.max_slip_angle_rad
             && p.heading_error_rad.abs() <= self.cfg.max_heading_error_rad;
         if lost && !self.out_of_control {
             self.out_of_control = true;
@@ -212,7 +238,7 @@ impl EventDetector {
                 time_ns: t,
                 kind: EventKind::LossOfControl {
                     s_m: p.s_m,
-                    slip_angle_rad: state.slip_angle_rad,
+                    slip_angle_rad: slip,
                     heading_error_rad: p.heading_error_rad,
                 },
             });

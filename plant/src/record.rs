@@ -233,6 +233,12 @@ impl<W: Write> Recorder<W> {
         })
     }
 
+    /// Judges slip net of the vehicle's geometric body slip ([`EventDetector::with_vehicle`]).
+    pub fn with_vehicle(mut self, vehicle: &crate::vehicle::VehicleParams) -> Self {
+        self.detector = self.detector.with_vehicle(vehicle);
+        self
+    }
+
     /// Records one sample; returns the events it raised.
     pub fn step(&mut self, track: &Track, s: &PlantState) -> Result<&[Event], RecordError> {
         self.scratch.clear();

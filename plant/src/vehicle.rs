@@ -120,8 +120,9 @@ pub struct VehicleError {
 pub const PRESET_NAMES: &[&str] = &["prius", "race_car", "kinematic"];
 
 impl VehicleParams {
-    /// A Toyota-Prius-like road car: 1.5 t, 2.7 m wheelbase, front-heavy, mildly understeering
-    /// (rear tyres stiffer per unit load), road-car steering rate.
+    /// A Toyota-Prius-like road car: 1.5 t, 2.7 m wheelbase, front-heavy, understeering (rear
+    /// tyres stiffer per unit load, and 5% more rear grip so the front saturates first at the
+    /// limit), road-car steering rate.
     pub fn prius() -> Self {
         Self {
             model: ModelKind::Dynamic,
@@ -139,7 +140,7 @@ impl VehicleParams {
             rear_tire: Pacejka {
                 b: 12.0,
                 c: 1.9,
-                d: 1.0,
+                d: 1.05,
                 e: 0.97,
             },
             mu: 0.9,
@@ -157,8 +158,9 @@ impl VehicleParams {
     }
 
     /// A light race car for the paper's high-speed closed-track run (up to about 75 m/s on the
-    /// straights, cornering at the friction limit `mu g` = 15.7 m/s^2, no downforce). Its 3 m
-    /// wheelbase equals the authors' `L = 3 m`.
+    /// straights, cornering at the friction limit `mu g` = 15.7 m/s^2, no downforce). Wider
+    /// rear tyres (stiffer, 10% more grip) make it understeer at the limit instead of spinning.
+    /// Its 3 m wheelbase equals the authors' `L = 3 m`.
     pub fn race_car() -> Self {
         Self {
             model: ModelKind::Dynamic,
@@ -176,7 +178,7 @@ impl VehicleParams {
             rear_tire: Pacejka {
                 b: 13.0,
                 c: 1.9,
-                d: 1.0,
+                d: 1.1,
                 e: 0.97,
             },
             mu: 1.6,

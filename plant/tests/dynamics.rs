@@ -254,3 +254,80 @@ fn steering_lag_rate_limit_binds_on_large_steps() {
     let d = p.state().steering_actual_rad;
     assert!((d - 0.1 * v.steering_rate_max_radps).abs() < 1e-9, "{d}");
 }
+
+/// A plain driver: pure pursuit on the centre line and a speed profile that keeps the lateral
+/// acceleration at `grip_share` of the limit, braking in time for what lies ahead.
+fn drive_one_lap(
+    track: &plant::track::Track,
+    v: VehicleParams,
+    top_speed_mps: f64,
+    grip_share: f64,
+) -> (plant::record::Summary, f64) {
+    use plant::events::EventConfig;
+    use plant::record::Recorder;
+    let cfg = PlantConfig {
+        t_a_s: 0.02,
+        ..Default::default()
+    };
+    let mut p = Plant::new(v, cfg, InitialState::on_track(track, 0.0, 10.0)).unwrap();
+    let mut rec = Recorder::<Vec<u8>>::new(EventConfig::default(), None)
+        .unwrap()
+        .with_vehicle(&v);
+    let ay_max = grip_share * v.max_lateral_accel_mps2();
+    let decel = 0.6 * v.brake_max_mps2.min(v.max_lateral_accel_mps2());
+    let mut max_ay: f64 = 0.0;
+    for _ in 0..30_000 {
+        let s = p.state();
+        let pr = track.project(s.x_m, s.y_m, s.yaw_rad);
+        let mut target = top_speed_mps;
+        let mut d = 0.0;
+        while d < 400.0 {
+            let k = track.curvature_at(pr.s_m + d).abs().max(1e-6);
+            target = target.min((ay_max / k + 2.0 * decel * d).sqrt());
+            d += 2.0;
+        }
+        let lookahead = (0.5 * s.speed_mps).max(4.0);
+        let (tx, ty, _) = track.point_at(pr.s_m + lookahead);
+        let bearing = plant::track::wrap_angle_rad((ty - s.y_m).atan2(tx - s.x_m) - s.yaw_rad);
+        let dist = (tx - s.x_m).hypot(ty - s.y_m);
+        let steer = (2.0 * v.wheelbase_m() * bearing.sin() / dist).atan();
+        p.send_command(steer, 2.0 * (target - s.vx_mps)).unwrap();
+        p.advance(0.01).unwrap();
+        let s = p.state();
+        max_ay = max_ay.max((s.speed_mps * s.yaw_rate_radps).abs());
+        rec.step(track, &s).unwrap();
+        if rec.detector().laps() >= 1 {
+            break;
+        }
+    }
+    (rec.finish().unwrap(), max_ay)
+}
+
+#[test]
+fn race_car_laps_modena_fast_and_at_the_friction_limit() {
+    // The paper's high-speed closed-track setting: the preset must be drivable near 75 m/s
+    // and corner at the friction limit without spinning, under a plain driver with t_a.
+    let track = plant::track::Track::builtin("modena_2019").unwrap();
+    let v = VehicleParams::race_car();
+    let (s, max_ay) = drive_one_lap(&track, v, 75.0, 0.85);
+    assert_eq!(s.laps_completed, 1, "{s:?}");
+    assert_eq!(
+        (s.off_track_events, s.loss_of_control_events),
+        (0, 0),
+        "{s:?}"
+    );
+    assert!(s.max_speed_mps > 60.0, "top speed {}", s.max_speed_mps);
+    assert!(
+        max_ay > 0.8 * v.max_lateral_accel_mps2(),
+        "lateral accel {max_ay}"
+    );
+    assert!(
+        s.max_abs_slip_angle_rad < 0.1,
+        "{}",
+        s.max_abs_slip_angle_rad
+    );
+    eprintln!(
+        "race car on Modena: lap {:.2} s, top speed {:.1} m/s, max lateral accel {:.1} m/s^2, max |slip| {:.3} rad",
+        s.lap_times_s[0], s.max_speed_mps, max_ay, s.max_abs_slip_angle_rad
+    );
+}

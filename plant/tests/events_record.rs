@@ -115,9 +115,11 @@ fn straight_on_leaves_a_circle_once() {
 
 #[test]
 fn spin_is_a_loss_of_control() {
-    // 30 m/s with 0.05 rad asks for 17 m/s^2 of a 8.8 m/s^2 car while the speed loop adds
-    // throttle: it spins.
-    let v = VehicleParams::prius();
+    // A Prius with worn rear tyres (rear grip 0.8 of the front's: it oversteers at the
+    // limit), asked at 30 m/s with 0.05 rad for 17 m/s^2 of a 8.8 m/s^2 car while the speed
+    // loop adds throttle: it spins.
+    let mut v = VehicleParams::prius();
+    v.rear_tire.d = 0.8;
     // A track along the path the car would take with grip, so only the slide is an event.
     let track = Track::circle(v.wheelbase_m() / 0.05f64.tan(), 3600, 20.0).unwrap();
     let mut p = Plant::new(
@@ -201,4 +203,36 @@ fn summary_round_trips_through_json() {
     );
     assert!((back.rms_lateral_error_m - s.rms_lateral_error_m).abs() < 1e-12);
     assert!((back.time_off_track_s - s.time_off_track_s).abs() < 1e-12);
+}
+
+#[test]
+fn slow_full_lock_turn_is_not_a_slide_when_the_vehicle_is_known() {
+    // At 3 m/s and 0.6 rad the Prius' centre of mass has a body slip of
+    // atan(l_r tan(0.6) / L) = 0.39 rad without any sliding.
+    let v = VehicleParams::prius();
+    let radius = v.wheelbase_m() / 0.6f64.tan();
+    let track = Track::circle(radius, 720, 3.0).unwrap();
+    let init = InitialState {
+        steering_rad: 0.6,
+        ..InitialState::on_track(&track, 0.0, 3.0)
+    };
+    let count = |with_vehicle: bool| {
+        let mut p = Plant::new(v, PlantConfig::default(), init).unwrap();
+        let mut rec = Recorder::<Vec<u8>>::new(EventConfig::default(), None).unwrap();
+        if with_vehicle {
+            rec = rec.with_vehicle(&v);
+        }
+        for _ in 0..500 {
+            let s = p.state();
+            let resist = v.rolling_resistance_mps2 + v.drag_per_m * s.vx_mps * s.vx_mps;
+            p.send_command(0.6, resist + (3.0 - s.vx_mps)).unwrap();
+            p.advance(0.01).unwrap();
+            rec.step(&track, &p.state()).unwrap();
+        }
+        let s = rec.finish().unwrap();
+        assert!((s.max_abs_slip_angle_rad - 0.39).abs() < 0.02, "{s:?}");
+        s.loss_of_control_events
+    };
+    assert_eq!(count(false), 1);
+    assert_eq!(count(true), 0);
 }

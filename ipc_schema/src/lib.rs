@@ -9,10 +9,13 @@
 //!   status, set parameters), `serde` types encoded with `bincode` and sent as `[u8]` payloads.
 //! - [`service`]: service names under `delayguard/<domain>/...` and an isolated iceoryx2
 //!   configuration per domain, so two runs on one machine never see each other.
+//! - [`transport`]: typed iceoryx2 ports for every service above (publishers, subscribers,
+//!   policy and control clients/servers), busy-poll or event wake-ups, dead-peer clean-up.
 
 pub mod control;
 pub mod payload;
 pub mod service;
+pub mod transport;
 
 pub use control::{ControlError, ControlReply, ControlRequest, GuardStatus, ParamValue};
 pub use payload::{

@@ -60,14 +60,31 @@ impl Domain {
         &self.0
     }
 
-    /// The file prefix every shared-memory object of this domain carries in `/dev/shm`.
-    pub fn shm_prefix(&self) -> String {
-        format!("dg_{}_", self.0)
+    /// A short, stable tag of the domain name (FNV-1a 64, low 48 bits, hex).
+    ///
+    /// iceoryx2 event listeners are Unix datagram sockets named
+    /// `<root dir><prefix><39-digit listener id>.event`, and a socket path has at most 107
+    /// bytes. A 48-character domain written out in both the directory and the prefix would not
+    /// fit, so both carry this 12-character tag instead.
+    pub fn tag(&self) -> String {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in self.0.bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        format!("{:012x}", h & 0xffff_ffff_ffff)
     }
 
-    /// The directory iceoryx2 keeps this domain's service and node files in.
+    /// The file prefix every shared-memory object of this domain carries in `/dev/shm`:
+    /// `dg<tag>_`.
+    pub fn shm_prefix(&self) -> String {
+        format!("dg{}_", self.tag())
+    }
+
+    /// The directory iceoryx2 keeps this domain's service and node files and event sockets
+    /// in: `/tmp/dg-iox2/<tag>/`.
     pub fn root_dir(&self) -> std::path::PathBuf {
-        std::path::PathBuf::from(format!("/tmp/delayguard-iox2/{}/", self.0))
+        std::path::PathBuf::from(format!("/tmp/dg-iox2/{}/", self.tag()))
     }
 
     /// An iceoryx2 configuration isolated to this domain.
@@ -91,10 +108,10 @@ impl Domain {
         let mut removed = 0;
         if let Ok(entries) = std::fs::read_dir("/dev/shm") {
             for entry in entries.flatten() {
-                if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                    if std::fs::remove_file(entry.path()).is_ok() {
-                        removed += 1;
-                    }
+                if entry.file_name().to_string_lossy().starts_with(&prefix)
+                    && std::fs::remove_file(entry.path()).is_ok()
+                {
+                    removed += 1;
                 }
             }
         }
@@ -209,8 +226,22 @@ mod tests {
     fn config_is_isolated_per_domain() {
         let d = Domain::new("iso").unwrap();
         let c = d.iceoryx_config().unwrap();
-        assert_eq!(c.global.prefix.as_str(), "dg_iso_");
+        assert_eq!(c.global.prefix.as_str(), format!("dg{}_", d.tag()));
         assert_ne!(c, Config::default());
+        // FNV-1a 64 of "iso", low 48 bits: a fixed value, so other tools can compute it.
+        assert_eq!(d.tag(), "06192bfa0f0e");
+    }
+
+    #[test]
+    fn event_socket_paths_fit_for_the_longest_domain() {
+        let d = Domain::new(&"x".repeat(MAX_DOMAIN_LEN)).unwrap();
+        // <root><prefix><u128 listener id, up to 39 digits>.event, plus the NUL of sun_path.
+        let longest = d.root_dir().to_string_lossy().len() + d.shm_prefix().len() + 39 + 6 + 1;
+        assert!(longest <= 108, "socket path of {longest} bytes");
+        assert_ne!(
+            Domain::new("a").unwrap().tag(),
+            Domain::new("b").unwrap().tag()
+        );
     }
 
     #[test]

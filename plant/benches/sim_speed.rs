@@ -5,6 +5,9 @@
 //! use. Criterion's throughput is set to one element per simulated millisecond, so the
 //! reported `elem/s` divided by 1000 is simulated seconds per wall second.
 //!
+//! Also `Track::project` on the largest bundled track (`plant_track/project_berlin_2018`,
+//! throughput in projections per second).
+//!
 //! Run: `cargo bench -p plant --bench sim_speed`
 
 use std::hint::black_box;
@@ -59,5 +62,29 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+/// `Track::project` on the largest bundled track, at points scattered around the centre line
+/// (policies call it once per query).
+fn projection(c: &mut Criterion) {
+    let track = Track::builtin("berlin_2018").unwrap();
+    let points: Vec<(f64, f64)> = (0..1024)
+        .map(|i| {
+            let s = i as f64 * track.length_m() / 1024.0;
+            let (x, y, h) = track.point_at(s);
+            let off = ((i * 37) % 11) as f64 - 5.0;
+            (x - off * h.sin(), y + off * h.cos())
+        })
+        .collect();
+    let mut g = c.benchmark_group("plant_track");
+    g.throughput(Throughput::Elements(points.len() as u64));
+    g.bench_function("project_berlin_2018", |b| {
+        b.iter(|| {
+            for &(x, y) in &points {
+                black_box(track.project(black_box(x), black_box(y), 0.0));
+            }
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench, projection);
 criterion_main!(benches);

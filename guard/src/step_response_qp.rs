@@ -27,7 +27,8 @@
 //!
 //! # Solver reuse
 //!
-//! The solver is set up once (presolve and zero-dropping off, so clarabel accepts data updates).
+//! The solver is set up once (presolve and zero-dropping off, so clarabel accepts data updates;
+//! iterative refinement off, which halves the solve time at this size; tolerances 1e-7).
 //! Per cycle only `q` (from `û` and `u_start`) and `b` (from `u_prev`) change, written with
 //! clarabel's `update_q` / `update_b`; `P` is rewritten with `update_P` only when `Q_ac`, `R_ac`
 //! or `K` change. `A` never changes. If the solver does not reach a solution the caller gets
@@ -177,6 +178,10 @@ impl StepResponseQp {
             tol_gap_abs: 1e-7,
             tol_gap_rel: 1e-7,
             tol_feas: 1e-7,
+            // Refinement re-solves the KKT system up to 10 times per step; at this size it
+            // halves the speed without changing the answer (the termination test is on the
+            // true residuals, so the returned accuracy is the same).
+            iterative_refinement_enable: false,
             ..DefaultSettings::default()
         };
         let cones = [NonnegativeConeT(4 * n)];

@@ -10,9 +10,12 @@
 //! The local upper bound on the next computation time, made before it is seen, is
 //! `x_{n|n-1} + beta * spread`, with `spread = sqrt(p_{n|n-1})` (a standard deviation, the
 //! default: it has the units of time, and it is what the authors' code uses) or, as an option,
-//! the paper's literal `spread = p_{n|n-1}` (a variance in s^2; see `docs/influence.md`).
+//! the paper's literal `spread = p_{n|n-1}` (a variance in s^2; see `docs/influence.md`), or
+//! `spread = sqrt(p_{n|n-1} + r)`, the innovation standard deviation (not in the paper: the
+//! spread of the next *measurement*, which stays calibrated on long runs where `p` shrinks far
+//! below the measurement noise).
 //!
-//! Two decisions the paper leaves open:
+//! Decisions the paper leaves open:
 //!
 //! - **Before the first observation** Eq. (3a) has no state (`x_{0|0} = t_{c,0}` *is* the first
 //!   observation), so [`Influence::bound_s`] returns the configured `prior_bound_s` (default
@@ -23,8 +26,11 @@
 //!   matrix `F` of (3m) is rescaled to trace `f_max` whenever its trace exceeds it. Without that
 //!   cap, a constant (non-exciting) input makes `F` grow like `lambda^-n` in the direction
 //!   orthogonal to `phi` (classic RLS wind-up), reaching infinity after about 21 000 samples
-//!   with `N_theta = 30`. The default `f_max = 1e6` is far above the values met on the bundled
-//!   traces (see `docs/influence.md`), so it only acts in that wind-up case.
+//!   with `N_theta = 30`. The default `f_max = 1e12` is above every value met on the bundled
+//!   traces (at most 8.7e4) and on the 2000-sample synthetic traces (at most 1.7e8), so there the
+//!   filter is Eq. (3a)-(3n) exactly; it binds on long quiet or slowly varying runs (it is
+//!   reached on 200 000-sample drift and burst traces). A valid observation that would still
+//!   make the state non-finite (values near `f64::MAX`) restarts the filter from it.
 //!
 //! Every update is a fixed number of floating-point operations on a fixed-size state: no
 //! allocation, no history.
@@ -63,8 +69,8 @@ pub struct InfluenceParams {
     pub spread: Spread,
     /// The bound before any observation, in seconds. Finite and >= 0.
     pub prior_bound_s: f64,
-    /// Cap on the trace of the RLS gain matrix `F` (wind-up guard). Finite and >= 2 (trace of
-    /// `F_0 = I_2`).
+    /// Cap on the trace of the RLS gain matrix `F` (wind-up guard, default 1e12). Finite and
+    /// >= 2 (the trace of `F_0 = I_2`).
     pub f_max: f64,
 }
 

@@ -53,6 +53,10 @@ fn after_a_long_quiet_stretch_the_std_bound_lags_and_the_innovation_bound_does_n
     let innovation = step_response("influence_innovation", 1000);
     let mut lag: Vec<usize> = std_form.iter().map(|r| r.0).collect();
     lag.sort();
+    println!(
+        "std-spread bound lag after 1000 quiet samples: median {}, max {} (20 seeds)",
+        lag[10], lag[19]
+    );
     // sqrt(p) has shrunk to a fraction of the noise: the bound needs tens of samples to cover
     // a +7.5 sigma step (median over 20 seeds).
     assert!(lag[10] >= 20, "median lag {}", lag[10]);
@@ -60,4 +64,34 @@ fn after_a_long_quiet_stretch_the_std_bound_lags_and_the_innovation_bound_does_n
     for (k, _) in innovation {
         assert!(k <= 2, "innovation bound took {k}");
     }
+}
+
+/// Noise-free 20 -> 35 ms step after only 30 samples: INFLUENCE's RLS process model brings the
+/// prediction within 3 ms of the new level faster than the EWMA mean or RFC 6298's SRTT.
+#[test]
+fn clean_step_after_a_short_history_influence_settles_first() {
+    let s = Synthetic::Step {
+        before_s: 0.020,
+        after_s: 0.035,
+        std_s: 0.0,
+        at: 30,
+    };
+    let t = s.generate(330, 0).unwrap();
+    let settle = |spec: &str| {
+        let mut e = from_spec(spec).unwrap();
+        let centers: Vec<f64> = t
+            .iter()
+            .map(|&x| {
+                e.observe(x).unwrap();
+                e.internals().center_s.unwrap()
+            })
+            .collect();
+        (0..250)
+            .find(|&k| (30 + k..30 + k + 50).all(|i| (centers[i] - 0.035).abs() <= 0.003))
+            .unwrap_or(usize::MAX)
+    };
+    let (inf, ewma, rfc) = (settle("influence"), settle("ewma:3"), settle("rfc6298"));
+    println!("samples to settle within 3 ms: influence {inf}, ewma {ewma}, rfc6298 {rfc}");
+    assert!(inf <= 5, "{inf}");
+    assert!(inf < rfc && rfc < ewma, "{inf} {rfc} {ewma}");
 }

@@ -39,8 +39,11 @@ pub struct Args {
     #[arg(short = 'e', long = "estimator")]
     pub estimators: Vec<String>,
     /// Print one JSON object instead of the table (no plot).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "markdown")]
     pub json: bool,
+    /// Print the table as Markdown (for docs/influence.md).
+    #[arg(long)]
+    pub markdown: bool,
     /// Where to write the PNG plot (default: out/estimate-<trace>.png).
     #[arg(long)]
     pub plot: Option<PathBuf>,
@@ -53,8 +56,9 @@ pub struct Args {
 }
 
 /// Estimators drawn by default, when they are in the lineup.
-const DEFAULT_PLOT: [&str; 5] = [
+const DEFAULT_PLOT: [&str; 6] = [
     "influence",
+    "influence_innovation",
     "calibrated:0.01",
     "rfc6298",
     "window_max:30",
@@ -108,10 +112,7 @@ fn load(args: &Args) -> anyhow::Result<Trace> {
     let values = spec.generate(args.len, args.seed)?;
     Ok(Trace {
         label: format!("{shape}-seed{}", args.seed),
-        source: format!(
-            "synthetic: {spec}; {} samples, seed {}",
-            args.len, args.seed
-        ),
+        source: format!("synthetic {spec}, seed {}", args.seed),
         values,
     })
 }
@@ -133,7 +134,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.json {
         let mut estimators = serde_json::Map::new();
         for r in &runs {
-            estimators.insert(r.name.clone(), serde_json::to_value(&r.score)?);
+            let mut v = serde_json::to_value(&r.score)?;
+            v["final_internals"] = serde_json::to_value(r.final_internals)?;
+            estimators.insert(r.name.clone(), v);
         }
         let out = json!({
             "trace": trace.source,
@@ -145,7 +148,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
 
-    print_table(&trace, &runs);
+    if args.markdown {
+        print_markdown(&trace, &runs);
+    } else {
+        print_table(&trace, &runs);
+    }
     if !args.no_plot {
         let path = args
             .plot
@@ -187,23 +194,24 @@ fn print_table(trace: &Trace, runs: &[Run]) {
         trace.values.len() - 1
     );
     println!(
-        "{:<28} {:>9} {:>7} {:>12} {:>12} {:>12}",
-        "estimator", "coverage", "misses", "mean margin", "p95 margin", "mean excess"
+        "{:<28} {:>9} {:>7} {:>12} {:>12} {:>12} {:>10}",
+        "estimator", "coverage", "misses", "mean margin", "p95 margin", "mean excess", "max bound"
     );
     println!(
-        "{:<28} {:>9} {:>7} {:>12} {:>12} {:>12}",
-        "", "%", "", "ms", "ms", "ms (misses)"
+        "{:<28} {:>9} {:>7} {:>12} {:>12} {:>12} {:>10}",
+        "", "%", "", "ms", "ms", "ms (misses)", "ms"
     );
     for r in runs {
         let s = &r.score;
         println!(
-            "{:<28} {:>9.2} {:>7} {:>12.2} {:>12.2} {:>12.2}",
+            "{:<28} {:>9.2} {:>7} {:>12.2} {:>12.2} {:>12.2} {:>10.1}",
             r.name,
             100.0 * s.coverage,
             s.misses,
             1e3 * s.mean_margin_s,
             1e3 * s.p95_margin_s,
-            1e3 * s.mean_excess_s
+            1e3 * s.mean_excess_s,
+            1e3 * s.max_bound_s
         );
     }
     if runs.iter().any(|r| r.name == "constant_max") {
@@ -211,6 +219,33 @@ fn print_table(trace: &Trace, runs: &[Run]) {
             "(constant_max is the trace maximum: a hindsight oracle, not an online estimator)"
         );
     }
+}
+
+fn print_markdown(trace: &Trace, runs: &[Run]) {
+    println!(
+        "{}: {} samples, {} scored\n",
+        trace.source,
+        trace.values.len(),
+        trace.values.len() - 1
+    );
+    println!(
+        "| estimator | coverage % | misses | mean margin ms | p95 margin ms | mean excess ms | max bound ms |"
+    );
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: |");
+    for r in runs {
+        let s = &r.score;
+        println!(
+            "| `{}` | {:.2} | {} | {:.2} | {:.2} | {:.2} | {:.1} |",
+            r.name,
+            100.0 * s.coverage,
+            s.misses,
+            1e3 * s.mean_margin_s,
+            1e3 * s.p95_margin_s,
+            1e3 * s.mean_excess_s,
+            1e3 * s.max_bound_s
+        );
+    }
+    println!();
 }
 
 fn plot(path: &Path, trace: &Trace, runs: &[&Run]) -> anyhow::Result<()> {

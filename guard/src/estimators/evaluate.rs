@@ -6,13 +6,14 @@
 
 use serde::Serialize;
 
-use super::{constant::Constant, from_spec, DelayEstimator, EstimateError};
+use super::{constant::Constant, from_spec, DelayEstimator, EstimateError, Internals};
 
 /// The estimators `guard estimate` compares by default. `constant_max` is the trace maximum, a
 /// hindsight oracle no online estimator can know.
-pub const DEFAULT_LINEUP: [&str; 11] = [
+pub const DEFAULT_LINEUP: [&str; 12] = [
     "influence",
     "influence_variance",
+    "influence_innovation",
     "calibrated:0.01",
     "calibrated:0.05",
     "constant:0.2",
@@ -41,6 +42,9 @@ pub struct Score {
     pub p95_margin_s: f64,
     /// Mean of `measured - bound` over the misses (s); 0 without misses.
     pub mean_excess_s: f64,
+    /// The largest bound stated on a scored sample (s): how far one bad bound can throw the
+    /// guard's state shift.
+    pub max_bound_s: f64,
 }
 
 /// A score with the bounds it came from.
@@ -50,6 +54,8 @@ pub struct Run {
     pub score: Score,
     /// The bound stated before each sample (index-aligned with the trace; entry 0 is the prior).
     pub bounds_s: Vec<f64>,
+    /// The estimator's internals after the last sample.
+    pub final_internals: Internals,
 }
 
 /// Builds an estimator for a trace: `constant_max` becomes a constant at the trace maximum
@@ -78,11 +84,13 @@ pub fn run(est: &mut dyn DelayEstimator, trace: &[f64]) -> Result<Run, EstimateE
         name: est.name().to_string(),
         score: score(&bounds_s, trace),
         bounds_s,
+        final_internals: est.internals(),
     })
 }
 
 /// Scores `bounds_s[n]` against `trace[n]` for `n >= 1`.
 pub fn score(bounds_s: &[f64], trace: &[f64]) -> Score {
+    let max_bound_s = bounds_s.iter().skip(1).copied().fold(f64::NAN, f64::max);
     let pairs = bounds_s.iter().zip(trace).skip(1);
     let mut margins: Vec<f64> = pairs.map(|(b, t)| b - t).collect();
     let scored = margins.len();
@@ -110,6 +118,7 @@ pub fn score(bounds_s: &[f64], trace: &[f64]) -> Score {
         } else {
             excess / misses as f64
         },
+        max_bound_s,
     }
 }
 
@@ -138,6 +147,7 @@ mod tests {
         assert!((s.mean_excess_s - 0.1).abs() < 1e-15);
         // Nearest rank ceil(0.95 * 3) = 3rd smallest = 0.05.
         assert!((s.p95_margin_s - 0.05).abs() < 1e-15);
+        assert_eq!(s.max_bound_s, 0.3); // the prior (9.0) is not scored
     }
 
     #[test]

@@ -586,6 +586,44 @@ fn cleanup_dead_nodes_in(
     Ok(report)
 }
 
+/// Removes everything the domain left in `/dev/shm` and its iceoryx2 directory, but only if no
+/// live node uses the domain any more; returns whether it did.
+///
+/// Ports and services go away with the last process using them, but iceoryx2 keeps a small
+/// per-configuration segment (the node counter) on purpose. A process that may be the last of
+/// its domain (the plant, the guard) calls this after dropping its [`DomainNode`], so a clean
+/// run leaves nothing behind. Dead nodes' resources are removed along the way.
+pub fn remove_domain_if_unused(domain: &Domain) -> Result<bool, TransportError> {
+    let config = domain.iceoryx_config()?;
+    let mut in_use = false;
+    Node::<Ipc>::list(&config, |state| {
+        match state {
+            NodeState::Dead(view) => {
+                if let Err(e) = view.try_remove_stale_resources() {
+                    tracing::debug!(?e, "stale resources of a dead node not removed");
+                }
+            }
+            // Alive, or not provably dead.
+            _ => in_use = true,
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| TransportError::NodeList {
+        domain: domain.to_string(),
+        reason: format!("{e:?}"),
+    })?;
+    if in_use {
+        return Ok(false);
+    }
+    domain
+        .remove_resources()
+        .map_err(|e| TransportError::Service {
+            service: domain.root_dir().display().to_string(),
+            reason: format!("removing the domain's files: {e}"),
+        })?;
+    Ok(true)
+}
+
 // ---------------------------------------------------------------------------------------------
 // Waiting
 

@@ -553,3 +553,32 @@ fn a_killed_policy_server_is_no_server_and_its_name_can_be_served_again() {
     h.join().unwrap();
     assert_eq!(node.cleanup_dead_nodes().unwrap().dead, 0);
 }
+
+fn domain_files(d: &Domain) -> usize {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&d.shm_prefix()))
+        .count()
+}
+
+#[test]
+fn the_last_node_out_removes_the_domain_and_not_before() {
+    let (d, _c) = domain("lastout");
+    let a = DomainNode::new(&d, "a").unwrap();
+    let b = DomainNode::new(&d, "b").unwrap();
+    let publisher = a.state_publisher().unwrap();
+    let subscriber = b.state_subscriber(Wake::Event).unwrap();
+    publisher.publish(&state(1)).unwrap();
+    assert!(domain_files(&d) > 0);
+    drop(publisher);
+    drop(a);
+    // b is alive: nothing may be removed.
+    assert!(!ipc_schema::transport::remove_domain_if_unused(&d).unwrap());
+    assert!(d.root_dir().exists());
+    drop(subscriber);
+    drop(b);
+    assert!(ipc_schema::transport::remove_domain_if_unused(&d).unwrap());
+    assert_eq!(domain_files(&d), 0);
+    assert!(!d.root_dir().exists());
+}

@@ -14,3 +14,6 @@ pub mod precompensator;
 pub mod estimators;
 pub mod influence;
 pub mod core;
+pub mod config;
+pub mod live;
+pub mod recorder;

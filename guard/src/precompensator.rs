@@ -287,41 +287,110 @@ where
     let stop = Arc::new(AtomicBool::new(false));
     let shared = pre.shared.clone();
     let stop_t = stop.clone();
-    let period = timing.period_ns.max(1);
     let thread = std::thread::Builder::new()
         .name("precompensator".into())
-        .spawn(move || {
-            let mut next = clock.now_ns();
-            while !stop_t.load(Ordering::Acquire) {
-                let now = clock.now_ns();
-                if now < next {
-                    let wait = next - now;
-                    if wait > timing.spin_ns {
-                        // Sleep in slices so a stop request is seen within a period.
-                        let sleep = (wait - timing.spin_ns).min(period);
-                        std::thread::sleep(Duration::from_nanos(sleep));
-                    } else {
-                        std::hint::spin_loop();
-                    }
-                    continue;
-                }
-                let late_periods = (now - next) / period;
-                if late_periods > 0 {
-                    pre.shared
-                        .counters
-                        .missed_ticks
-                        .fetch_add(late_periods, Ordering::Relaxed);
-                    next = now;
-                }
-                pre.tick(now);
-                next += period;
-            }
-        })?;
+        .spawn(move || run_ticks(&mut pre, &clock, timing, &stop_t))?;
     Ok(PrecompensatorHandle {
         stop,
         thread: Some(thread),
         shared,
     })
+}
+
+/// Why [`spawn_with`] could not start the thread.
+#[derive(Debug, thiserror::Error)]
+pub enum SpawnError {
+    #[error("could not start the pre-compensator thread: {0}")]
+    Thread(#[from] std::io::Error),
+    #[error("could not open the command sink: {0}")]
+    Sink(SinkError),
+}
+
+/// Like [`spawn`], but the sink is built by `make_sink` on the pre-compensator's own thread,
+/// before the first tick; returns once it is built (or failed to build). For sinks whose
+/// transport ports cannot cross threads (iceoryx2 `ipc` ports), and so that a sink that cannot
+/// be opened (the plant's command service taken) is an error at start-up, not at the first tick.
+pub fn spawn_with<S, C, F>(
+    shared: Arc<SharedPlan>,
+    limits: EnvelopeLimits,
+    make_sink: F,
+    clock: C,
+    timing: TickTiming,
+) -> Result<PrecompensatorHandle, SpawnError>
+where
+    S: CommandSink + 'static,
+    C: Clock + 'static,
+    F: FnOnce() -> Result<S, SinkError> + Send + 'static,
+{
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_t = stop.clone();
+    let shared_t = shared.clone();
+    let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel::<Result<(), SinkError>>(1);
+    let thread = std::thread::Builder::new()
+        .name("precompensator".into())
+        .spawn(move || {
+            let sink = match make_sink() {
+                Ok(s) => {
+                    let _ = ready_tx.send(Ok(()));
+                    s
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                    return;
+                }
+            };
+            let mut pre = Precompensator::new(shared_t, limits, sink);
+            run_ticks(&mut pre, &clock, timing, &stop_t);
+        })?;
+    let ready = ready_rx
+        .recv()
+        .unwrap_or_else(|_| Err(SinkError("the pre-compensator thread ended early".into())));
+    if let Err(e) = ready {
+        let _ = thread.join();
+        return Err(SpawnError::Sink(e));
+    }
+    Ok(PrecompensatorHandle {
+        stop,
+        thread: Some(thread),
+        shared,
+    })
+}
+
+/// The runner's loop: ticks on a fixed grid of `timing.period_ns` until `stop`; if it wakes
+/// more than a period late, the skipped grid points are counted as missed and the grid is
+/// re-anchored at now.
+fn run_ticks<S: CommandSink, C: Clock>(
+    pre: &mut Precompensator<S>,
+    clock: &C,
+    timing: TickTiming,
+    stop: &AtomicBool,
+) {
+    let period = timing.period_ns.max(1);
+    let mut next = clock.now_ns();
+    while !stop.load(Ordering::Acquire) {
+        let now = clock.now_ns();
+        if now < next {
+            let wait = next - now;
+            if wait > timing.spin_ns {
+                // Sleep in slices so a stop request is seen within a period.
+                let sleep = (wait - timing.spin_ns).min(period);
+                std::thread::sleep(Duration::from_nanos(sleep));
+            } else {
+                std::hint::spin_loop();
+            }
+            continue;
+        }
+        let late_periods = (now - next) / period;
+        if late_periods > 0 {
+            pre.shared
+                .counters
+                .missed_ticks
+                .fetch_add(late_periods, Ordering::Relaxed);
+            next = now;
+        }
+        pre.tick(now);
+        next += period;
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,388 @@
+//! The live guard's configuration file (`guard run --config FILE`), TOML.
+//!
+//! The documented example with every key is `guard/config/default.toml`. Every section and every
+//! key is optional (defaults below); unknown keys are errors, and every error names the key (and
+//! for syntax errors the line).
+//!
+//! | section | what |
+//! | --- | --- |
+//! | `[ipc]` | the iceoryx2 domain the plant and the policies run in; how the guard waits |
+//! | `[policy]` | the primary policy's name (service `policy/<name>`), an optional backup, the swap health check |
+//! | `[precompensator]` | the command rate and whether to spin before each tick |
+//! | `[run]` | how long to run, how long to wait for the plant, the stop on SIGINT/SIGTERM |
+//! | `[recorder]` | the flight recorder's file |
+//! | `[guard]` | the core: Plan B, the delay estimator, envelope, deadlines ([`crate::core::GuardConfig`]) |
+
+use std::path::{Path, PathBuf};
+
+use ipc_schema::service::validate_policy_name;
+use ipc_schema::transport::Wake;
+use ipc_schema::Domain;
+use serde::{Deserialize, Serialize};
+
+use crate::core::{self, GuardConfig};
+
+/// `[ipc]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// The domain (namespace) of the run: the plant and the policies must use the same.
+    pub domain: String,
+    /// How the guard waits for policy answers and control requests: `busy` (lowest latency,
+    /// spins while waiting) or `event` (sleeps on an iceoryx2 event).
+    pub wake: String,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            domain: "delayguard".into(),
+            wake: "busy".into(),
+        }
+    }
+}
+
+/// `[policy]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicySection {
+    /// The policy planned with at start-up.
+    pub primary: String,
+    /// The fallback policy (none: the minimum-risk manoeuvre).
+    pub backup: Option<String>,
+    /// Queries a swap candidate must answer in time with valid values before it is activated.
+    pub health_probes: u32,
+    /// How long to wait at start-up for the primary to answer a health probe, seconds.
+    pub wait_for_primary_s: f64,
+}
+
+impl Default for PolicySection {
+    fn default() -> Self {
+        Self {
+            primary: "mlp".into(),
+            backup: None,
+            health_probes: 3,
+            wait_for_primary_s: 10.0,
+        }
+    }
+}
+
+/// `[precompensator]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PrecompensatorSection {
+    /// Commands published per second (the plant integrates at 1 kHz).
+    pub rate_hz: f64,
+    /// Spin this long before each tick instead of sleeping, microseconds (0: sleep only;
+    /// spinning makes ticks punctual but costs a core).
+    pub spin_us: f64,
+}
+
+impl Default for PrecompensatorSection {
+    fn default() -> Self {
+        Self {
+            rate_hz: 500.0,
+            spin_us: 0.0,
+        }
+    }
+}
+
+/// `[run]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Stop after this long, seconds (0: run until SIGINT/SIGTERM).
+    pub duration_s: f64,
+    /// How long to wait for the plant's first state at start-up, seconds.
+    pub wait_for_plant_s: f64,
+    /// On SIGINT/SIGTERM or at the end of `duration_s`: stop planning and let the
+    /// pre-compensator play out the buffer and brake for up to this long (or until the car
+    /// stands) before exiting, seconds (0: exit at once; the plant's own timeout stops it).
+    pub brake_on_exit_s: f64,
+    /// How fast the guard's clock may follow a plant whose time runs slower than the wall
+    /// clock, seconds per second (see `guard::live::plant_clock`).
+    pub clock_slew: f64,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            duration_s: 0.0,
+            wait_for_plant_s: 10.0,
+            brake_on_exit_s: 3.0,
+            clock_slew: 0.02,
+        }
+    }
+}
+
+/// `[recorder]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderSection {
+    /// Where to write the flight record (a bincode stream; `guard replay FILE` reads it).
+    /// Absent: no record.
+    pub path: Option<PathBuf>,
+}
+
+/// The whole file. See the module docs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub ipc: IpcConfig,
+    pub policy: PolicySection,
+    pub precompensator: PrecompensatorSection,
+    pub run: RunSection,
+    pub recorder: RecorderSection,
+    pub guard: GuardConfig,
+}
+
+/// A configuration error. Every variant names the file, the key or the line.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("config file {path}: {source}")]
+    Toml {
+        path: PathBuf,
+        source: Box<toml::de::Error>,
+    },
+    #[error("config: {field} = {value}: {why}")]
+    Field {
+        field: String,
+        value: String,
+        why: String,
+    },
+    #[error("config: [guard] {0}")]
+    Guard(core::ConfigError),
+}
+
+fn field_err(field: &str, value: impl std::fmt::Display, why: impl Into<String>) -> ConfigError {
+    ConfigError::Field {
+        field: field.to_owned(),
+        value: value.to_string(),
+        why: why.into(),
+    }
+}
+
+impl RunConfig {
+    /// Reads and validates a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml_str(&text).map_err(|e| match e {
+            ConfigError::Toml { source, .. } => ConfigError::Toml {
+                path: path.to_owned(),
+                source,
+            },
+            e => e,
+        })
+    }
+
+    /// Parses and validates TOML text.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        let cfg: RunConfig = toml::from_str(text).map_err(|e| ConfigError::Toml {
+            path: PathBuf::from("<text>"),
+            source: Box::new(e),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The configuration as TOML (every key).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    pub fn domain(&self) -> Result<Domain, ConfigError> {
+        Domain::new(&self.ipc.domain)
+            .map_err(|e| field_err("ipc.domain", &self.ipc.domain, e.to_string()))
+    }
+
+    pub fn wake(&self) -> Result<Wake, ConfigError> {
+        self.ipc
+            .wake
+            .parse()
+            .map_err(|e: String| field_err("ipc.wake", &self.ipc.wake, e))
+    }
+
+    /// The pre-compensator's tick period, nanoseconds.
+    pub fn tick_period_ns(&self) -> u64 {
+        crate::clock::secs_to_ns(1.0 / self.precompensator.rate_hz)
+    }
+
+    /// Every value in range; the error names the first bad key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.domain()?;
+        self.wake()?;
+        validate_policy_name(&self.policy.primary)
+            .map_err(|e| field_err("policy.primary", &self.policy.primary, e.to_string()))?;
+        if let Some(b) = &self.policy.backup {
+            validate_policy_name(b).map_err(|e| field_err("policy.backup", b, e.to_string()))?;
+            if *b == self.policy.primary {
+                return Err(field_err(
+                    "policy.backup",
+                    b,
+                    "must differ from policy.primary (a backup is another process)",
+                ));
+            }
+        }
+        if !(1..=100).contains(&self.policy.health_probes) {
+            return Err(field_err(
+                "policy.health_probes",
+                self.policy.health_probes,
+                "must be 1..=100",
+            ));
+        }
+        let rate = self.precompensator.rate_hz;
+        if !(rate.is_finite() && (1.0..=10_000.0).contains(&rate)) {
+            return Err(field_err(
+                "precompensator.rate_hz",
+                rate,
+                "must be 1..=10000",
+            ));
+        }
+        if 1.0 / rate > self.guard.dt_s {
+            return Err(field_err(
+                "precompensator.rate_hz",
+                rate,
+                format!(
+                    "must tick at least once per planning period (guard.dt_s = {} s)",
+                    self.guard.dt_s
+                ),
+            ));
+        }
+        let non_negative = [
+            ("precompensator.spin_us", self.precompensator.spin_us),
+            ("policy.wait_for_primary_s", self.policy.wait_for_primary_s),
+            ("run.duration_s", self.run.duration_s),
+            ("run.wait_for_plant_s", self.run.wait_for_plant_s),
+            ("run.brake_on_exit_s", self.run.brake_on_exit_s),
+            ("run.clock_slew", self.run.clock_slew),
+        ];
+        for (f, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(field_err(f, v, "must be a finite number >= 0"));
+            }
+        }
+        if self.precompensator.spin_us * 1e-6 >= 1.0 / rate {
+            return Err(field_err(
+                "precompensator.spin_us",
+                self.precompensator.spin_us,
+                "must be shorter than the tick period",
+            ));
+        }
+        if self.run.clock_slew >= 0.5 {
+            return Err(field_err(
+                "run.clock_slew",
+                self.run.clock_slew,
+                "must be < 0.5 (a plant at half speed is not a clock)",
+            ));
+        }
+        if let Some(p) = &self.recorder.path {
+            if p.as_os_str().is_empty() {
+                return Err(field_err(
+                    "recorder.path",
+                    "\"\"",
+                    "must not be empty (omit it for no record)",
+                ));
+            }
+        }
+        self.guard.validate().map_err(|e| guard_err(e, &self.guard))
+    }
+}
+
+/// Names the core's fields with their `guard.` prefix.
+fn guard_err(e: core::ConfigError, g: &GuardConfig) -> ConfigError {
+    match e {
+        core::ConfigError::Field { field, value, why } => ConfigError::Field {
+            field: format!("guard.{field}"),
+            value,
+            why: why.to_owned(),
+        },
+        core::ConfigError::Delay(d) => {
+            field_err("guard.delay", format!("{:?}", g.delay), d.to_string())
+        }
+        e => ConfigError::Guard(e),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(text: &str) -> String {
+        RunConfig::from_toml_str(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn the_documented_example_parses_and_equals_the_defaults_it_documents() {
+        let text = include_str!("../config/default.toml");
+        let cfg = RunConfig::from_toml_str(text).unwrap();
+        // The example sets every key to its default, except the domain and the recorder.
+        let mut want = RunConfig::default();
+        want.ipc.domain = cfg.ipc.domain.clone();
+        want.recorder.path = cfg.recorder.path.clone();
+        assert_eq!(cfg, want);
+    }
+
+    #[test]
+    fn an_empty_file_is_the_defaults() {
+        assert_eq!(RunConfig::from_toml_str("").unwrap(), RunConfig::default());
+    }
+
+    #[test]
+    fn unknown_keys_are_named_with_their_line() {
+        let e = err("[run]\nduration_s = 5\ndurration_s = 5\n");
+        assert!(e.contains("durration_s"), "{e}");
+        assert!(e.contains("line 3"), "{e}");
+        let e = err("[guard]\ndt = 0.04\n");
+        assert!(e.contains("`dt`"), "{e}");
+        let e = err("[nonsense]\n");
+        assert!(e.contains("nonsense"), "{e}");
+    }
+
+    #[test]
+    fn wrong_types_are_named() {
+        let e = err("[precompensator]\nrate_hz = \"fast\"\n");
+        assert!(e.contains("rate_hz") || e.contains("line 2"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_key() {
+        for (text, key) in [
+            ("[ipc]\ndomain = \"a/b\"", "ipc.domain"),
+            ("[ipc]\nwake = \"sometimes\"", "ipc.wake"),
+            ("[policy]\nprimary = \"\"", "policy.primary"),
+            ("[policy]\nbackup = \"mlp\"", "policy.backup"),
+            ("[policy]\nhealth_probes = 0", "policy.health_probes"),
+            ("[precompensator]\nrate_hz = 0.5", "precompensator.rate_hz"),
+            ("[precompensator]\nrate_hz = 10", "precompensator.rate_hz"),
+            ("[precompensator]\nspin_us = 5000", "precompensator.spin_us"),
+            ("[run]\nduration_s = -1", "run.duration_s"),
+            ("[run]\nclock_slew = nan", "run.clock_slew"),
+            ("[recorder]\npath = \"\"", "recorder.path"),
+            ("[guard]\ndt_s = -0.04", "guard.dt_s"),
+            ("[guard]\nhorizon = 0", "guard.horizon"),
+            ("[guard]\ndelay = \"psychic\"", "guard.delay"),
+            ("[guard.model]\nwheelbase_m = 0", "guard.model.wheelbase_m"),
+        ] {
+            let e = err(text);
+            assert!(e.contains(key), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let mut cfg = RunConfig::default();
+        cfg.policy.backup = Some("backup_mlp".into());
+        cfg.recorder.path = Some("x.dgrec".into());
+        cfg.guard.horizon = 20;
+        let back = RunConfig::from_toml_str(&cfg.to_toml_string()).unwrap();
+        assert_eq!(back, cfg);
+    }
+}

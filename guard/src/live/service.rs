@@ -1,0 +1,534 @@
+//! The live guard: the core in front of real processes over iceoryx2.
+//!
+//! ```text
+//!  main thread (planner)                                  pre-compensator thread
+//!  every dt_s on the plant clock:                         every 1/rate_hz:
+//!    latest plant state (latest-value subscriber)           command of the current slot
+//!    GuardCore::cycle (shift, rollouts over IPC, QP)   ──▶   through the envelope
+//!    telemetry, flight record                               published on plant/command
+//!  between cycles: control requests (swap at a
+//!  cycle boundary), sleeping on the control event
+//! ```
+//!
+//! Start-up: take the command service's only publisher (so nobody else can command the plant),
+//! wait for the plant's first state (it sets the clock), wait for the primary to pass a health
+//! probe (or time out: the watchdog then holds the minimum-risk manoeuvre until it answers),
+//! start the pre-compensator, then plan. At the end (a stop request or the configured
+//! duration) the guard stops planning and lets the pre-compensator play out the buffer and
+//! brake (`run.brake_on_exit_s`, or until the car stands), then stops it.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use ipc_schema::transport::{
+    ControlServer, StateSubscriber, TelemetryPublisher, TransportError, Wake,
+};
+use ipc_schema::{Domain, GuardMode, VehicleState};
+
+use super::command_sink::IpcCommandSink;
+use super::control::{self, Connector};
+use super::plant_clock::PlantClock;
+use super::policy_client::IpcPolicy;
+use super::ports;
+use crate::clock::{secs_to_ns, Clock, MonotonicClock};
+use crate::config::{ConfigError, RunConfig};
+use crate::core::{CycleReport, GuardCore};
+use crate::policy::Policy;
+use crate::precompensator::{
+    self, PrecompensatorHandle, SinkError, SpawnError, TickStats, TickTiming,
+};
+use crate::recorder::{CycleRecord, RecordHeader, Recorder, RecorderError};
+
+/// Why the live guard could not start or had to stop.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("guard core: {0}")]
+    Core(#[from] crate::core::ConfigError),
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error(
+        "no plant state on {service} within {waited_s} s: is the plant running in domain {domain}?"
+    )]
+    NoPlant {
+        service: String,
+        domain: String,
+        waited_s: f64,
+    },
+    #[error("pre-compensator: {0}")]
+    Precompensator(#[from] SpawnError),
+    #[error(transparent)]
+    Recorder(#[from] RecorderError),
+}
+
+/// Why a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// The stop flag was set (SIGINT, SIGTERM, or the caller).
+    Requested,
+    /// `run.duration_s` elapsed.
+    Duration,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub reason: StopReason,
+    pub cycles: u64,
+    pub fallbacks: u32,
+    pub final_mode: GuardMode,
+    pub primary_policy: String,
+    pub late_plans: u64,
+    pub clamped_commands: u64,
+    pub qp_failures: u64,
+    /// Pre-compensator counters at the end (after the exit braking).
+    pub ticks: TickStats,
+    /// Cycles that started more than one period late (the planner was starved).
+    pub overrun_cycles: u64,
+    pub tc_median_s: f64,
+    pub tc_p99_s: f64,
+    /// Speed of the last state seen.
+    pub final_speed_mps: f64,
+    pub control_requests: u64,
+    pub record: Option<(std::path::PathBuf, u64)>,
+}
+
+/// What an observer sees after each cycle.
+#[derive(Debug)]
+pub struct CycleView<'a> {
+    pub report: &'a CycleReport,
+    pub state: &'a VehicleState,
+    pub ticks: TickStats,
+    /// Seconds since planning started (local clock).
+    pub elapsed_s: f64,
+}
+
+struct IpcConnector {
+    domain: Domain,
+    wake: Wake,
+}
+
+impl Connector for IpcConnector {
+    fn connect(&mut self, name: &str) -> Result<Box<dyn Policy>, String> {
+        IpcPolicy::connect(&self.domain, name, self.wake)
+            .map(|p| Box::new(p) as Box<dyn Policy>)
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// The running guard. Build it with [`LiveGuard::start`], drive it with [`LiveGuard::run`].
+pub struct LiveGuard {
+    cfg: RunConfig,
+    domain: Domain,
+    core: GuardCore,
+    clock: PlantClock<MonotonicClock>,
+    state_sub: StateSubscriber,
+    telemetry: TelemetryPublisher,
+    control: ControlServer,
+    connector: IpcConnector,
+    pre: Option<PrecompensatorHandle>,
+    recorder: Option<Recorder>,
+    latest: VehicleState,
+}
+
+impl LiveGuard {
+    /// Connects to the plant and the primary policy and starts the pre-compensator. Returns
+    /// early (with an error) if `stop` is set while waiting.
+    pub fn start(cfg: RunConfig, stop: &AtomicBool) -> Result<Self, LiveError> {
+        cfg.validate()?;
+        let domain = cfg.domain()?;
+        let wake = cfg.wake()?;
+        let report = ports::with_node(&domain, |n| n.cleanup_dead_nodes())?;
+        if report.dead > 0 {
+            tracing::info!(
+                dead = report.dead,
+                cleaned = report.cleaned,
+                "removed stale nodes"
+            );
+        }
+
+        // Claim the plant's command input first: refuse to start if someone else holds it,
+        // and hold it while waiting for the plant. The claim moves to the pre-compensator
+        // thread below (iceoryx2 ports cannot cross threads).
+        let claim = ports::next_key();
+        ports::open_command_publisher(claim, &domain)?;
+        let release_claim = Claim(claim);
+
+        let (state_sub, telemetry, control) = ports::with_node(&domain, |n| {
+            Ok((
+                n.state_subscriber(Wake::BusyPoll)?,
+                n.telemetry_publisher()?,
+                n.control_server(Wake::Event)?,
+            ))
+        })?;
+        let connector = IpcConnector {
+            domain: domain.clone(),
+            wake,
+        };
+        let primary = IpcPolicy::connect(&domain, &cfg.policy.primary, wake)?;
+        let backup = match &cfg.policy.backup {
+            Some(b) => Some(Box::new(IpcPolicy::connect(&domain, b, wake)?) as Box<dyn Policy>),
+            None => None,
+        };
+        let core = GuardCore::new(cfg.guard.clone(), Box::new(primary), backup)?;
+        let clock = PlantClock::new(MonotonicClock::new(), cfg.run.clock_slew);
+
+        // The first state sets the clock.
+        let service = domain.services().plant_state();
+        let waited = Instant::now();
+        let first = loop {
+            if let Some(s) = state_sub.latest()? {
+                break s;
+            }
+            if stop.load(Ordering::Acquire)
+                || waited.elapsed().as_secs_f64() > cfg.run.wait_for_plant_s
+            {
+                return Err(LiveError::NoPlant {
+                    service,
+                    domain: domain.to_string(),
+                    waited_s: cfg.run.wait_for_plant_s,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        clock.observe(first.stamp_ns);
+        tracing::info!(stamp_ns = first.stamp_ns, "plant found; clock set");
+
+        let mut guard = Self {
+            recorder: match &cfg.recorder.path {
+                Some(p) => Some(Recorder::create(
+                    p,
+                    &RecordHeader::new(domain.as_str(), cfg.to_toml_string()),
+                )?),
+                None => None,
+            },
+            cfg,
+            domain,
+            core,
+            clock,
+            state_sub,
+            telemetry,
+            control,
+            connector,
+            pre: None,
+            latest: first,
+        };
+        guard.wait_for_primary(stop)?;
+
+        drop(release_claim);
+        let domain = guard.domain.clone();
+        let pre = precompensator::spawn_with(
+            guard.core.shared_plan(),
+            guard.core.config().envelope_limits(),
+            move || IpcCommandSink::open(&domain).map_err(|e| SinkError(e.to_string())),
+            guard.clock.clone(),
+            TickTiming {
+                period_ns: guard.cfg.tick_period_ns(),
+                spin_ns: (guard.cfg.precompensator.spin_us * 1e3) as u64,
+            },
+        )?;
+        guard.pre = Some(pre);
+        Ok(guard)
+    }
+
+    fn wait_for_primary(&mut self, stop: &AtomicBool) -> Result<(), LiveError> {
+        let started = Instant::now();
+        let mut last_fault = None;
+        while started.elapsed().as_secs_f64() <= self.cfg.policy.wait_for_primary_s
+            && !stop.load(Ordering::Acquire)
+        {
+            self.take_latest_state()?;
+            let state = self.latest;
+            match self.probe_primary(&state) {
+                Ok(()) => {
+                    tracing::info!(policy = %self.cfg.policy.primary, "primary answers");
+                    return Ok(());
+                }
+                Err(f) => last_fault = Some(f),
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        tracing::warn!(
+            policy = %self.cfg.policy.primary,
+            fault = ?last_fault,
+            "primary did not answer at start-up; planning anyway (the watchdog falls back)"
+        );
+        Ok(())
+    }
+
+    /// One health query of the primary through a fresh client (the core's own client is used
+    /// for planning only).
+    fn probe_primary(&mut self, state: &VehicleState) -> Result<(), String> {
+        let mut p = self.connector.connect(&self.cfg.policy.primary)?;
+        self.core
+            .check_policy(&mut *p, state, &self.clock)
+            .map(|_| ())
+            .map_err(|f| f.to_string())
+    }
+
+    fn take_latest_state(&mut self) -> Result<bool, LiveError> {
+        match self.state_sub.latest()? {
+            Some(s) => {
+                self.clock.observe(s.stamp_ns);
+                self.latest = s;
+                Ok(true)
+            }
+            None => Ok(false),
+        }
+    }
+
+    pub fn domain(&self) -> &Domain {
+        &self.domain
+    }
+
+    pub fn core(&self) -> &GuardCore {
+        &self.core
+    }
+
+    /// Plans until `stop` is set or `run.duration_s` has passed, then brakes and stops the
+    /// pre-compensator. `observer` sees every cycle.
+    pub fn run(
+        mut self,
+        stop: &AtomicBool,
+        mut observer: impl FnMut(&CycleView<'_>),
+    ) -> Result<RunSummary, LiveError> {
+        let dt_ns = secs_to_ns(self.cfg.guard.dt_s);
+        let duration_ns = secs_to_ns(self.cfg.run.duration_s);
+        let started = Instant::now();
+        let mut next_ns = self.clock.now_ns();
+        let mut pending_event: Option<String> = None;
+        let mut tc = Vec::with_capacity(4096);
+        let mut overruns = 0u64;
+        let mut requests = 0u64;
+        let reason = loop {
+            if stop.load(Ordering::Acquire) {
+                break StopReason::Requested;
+            }
+            if duration_ns > 0 && started.elapsed().as_nanos() as u64 >= duration_ns {
+                break StopReason::Duration;
+            }
+            // Between cycles: serve the control plane until the next cycle is due.
+            loop {
+                requests += self.serve_control(&mut pending_event)? as u64;
+                let now = self.clock.now_ns();
+                if now >= next_ns || stop.load(Ordering::Acquire) {
+                    break;
+                }
+                let wait = Duration::from_nanos((next_ns - now).min(5_000_000));
+                self.control.wait(wait)?;
+            }
+            if stop.load(Ordering::Acquire) {
+                break StopReason::Requested;
+            }
+            self.take_latest_state()?;
+            let cycle_start = self.clock.now_ns();
+            let report = self.core.cycle(&self.latest, &self.clock);
+            if let Err(e) = self.telemetry.publish(&report.telemetry) {
+                tracing::warn!(error = %e, "telemetry not published");
+            }
+            if let Some(t) = &report.transition {
+                match t.cause {
+                    Some(_) => {
+                        tracing::warn!(transition = %t, cycle = report.telemetry.cycle_id, "fallback")
+                    }
+                    None => {
+                        tracing::info!(transition = %t, cycle = report.telemetry.cycle_id, "recovered")
+                    }
+                }
+            }
+            if report.tc_measured_s.is_finite() {
+                tc.push(report.tc_measured_s);
+            }
+            let ticks = self.ticks();
+            if let Some(rec) = self.recorder.as_mut() {
+                let record = cycle_record(
+                    cycle_start,
+                    &self.latest,
+                    &report,
+                    self.core.primary_name(),
+                    &ticks,
+                    pending_event.take(),
+                );
+                if let Err(e) = rec.write(&record) {
+                    tracing::error!(error = %e, "flight record write failed; recording stopped");
+                    self.recorder = None;
+                }
+            } else {
+                pending_event = None;
+            }
+            observer(&CycleView {
+                report: &report,
+                state: &self.latest,
+                ticks,
+                elapsed_s: started.elapsed().as_secs_f64(),
+            });
+            next_ns = next_ns.saturating_add(dt_ns);
+            let now = self.clock.now_ns();
+            if now > next_ns.saturating_add(dt_ns) {
+                // More than a period behind: skip the missed cycles instead of bunching them.
+                overruns += 1;
+                next_ns = now;
+            }
+        };
+        tracing::info!(
+            ?reason,
+            "stopping: no more plans; the pre-compensator brakes"
+        );
+        self.brake_and_stop();
+        tc.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            if tc.is_empty() {
+                f64::NAN
+            } else {
+                tc[((p * tc.len() as f64).ceil() as usize).clamp(1, tc.len()) - 1]
+            }
+        };
+        let shared = self.core.shared_plan();
+        let ticks = shared.stats();
+        let late_plans = shared.buffer().late_plans();
+        let counters = self.core.counters();
+        let record = self.recorder.take().map(|mut r| {
+            if let Err(e) = r.flush() {
+                tracing::error!(error = %e, "flight record not flushed");
+            }
+            (r.path().to_owned(), r.records())
+        });
+        Ok(RunSummary {
+            reason,
+            cycles: counters.cycles,
+            fallbacks: self.core.watchdog().counters().fallbacks,
+            final_mode: self.core.mode(),
+            primary_policy: self.core.primary_name().to_owned(),
+            late_plans,
+            clamped_commands: counters.plan_clamps + ticks.clamped,
+            qp_failures: counters.qp_failures,
+            ticks,
+            overrun_cycles: overruns,
+            tc_median_s: q(0.5),
+            tc_p99_s: q(0.99),
+            final_speed_mps: self.latest.speed_mps,
+            control_requests: requests,
+            record,
+        })
+    }
+
+    fn ticks(&self) -> TickStats {
+        self.pre
+            .as_ref()
+            .map_or_else(|| self.core.shared_plan().stats(), |p| p.stats())
+    }
+
+    fn serve_control(&mut self, event: &mut Option<String>) -> Result<usize, LiveError> {
+        let Self {
+            control,
+            core,
+            connector,
+            latest,
+            clock,
+            cfg,
+            ..
+        } = self;
+        let probes = cfg.policy.health_probes;
+        let served = control.serve_pending(|req| {
+            let o = control::handle(req, core, connector, Some(latest), clock, probes);
+            if let Some(e) = o.event {
+                *event = Some(match event.take() {
+                    Some(prev) => format!("{prev}; {e}"),
+                    None => e,
+                });
+            }
+            o.reply
+        })?;
+        Ok(served)
+    }
+
+    /// Stops planning; the pre-compensator plays out the buffer and then brakes (the
+    /// buffer's minimum-risk command) until the car stands or `run.brake_on_exit_s` passes.
+    fn brake_and_stop(&mut self) {
+        let limit = Duration::from_secs_f64(self.cfg.run.brake_on_exit_s);
+        let started = Instant::now();
+        while started.elapsed() < limit {
+            match self.take_latest_state() {
+                Ok(_) => {}
+                Err(e) => {
+                    tracing::warn!(error = %e, "state not read while braking");
+                    break;
+                }
+            }
+            if self.latest.speed_mps.abs() < 0.05 {
+                tracing::info!("vehicle stands");
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if let Some(pre) = self.pre.take() {
+            let st = pre.stop();
+            tracing::info!(?st, "pre-compensator stopped");
+        }
+    }
+}
+
+impl Drop for LiveGuard {
+    fn drop(&mut self) {
+        if let Some(pre) = self.pre.take() {
+            pre.stop();
+        }
+    }
+}
+
+/// Releases the start-up claim on the command service when dropped.
+struct Claim(u64);
+
+impl Drop for Claim {
+    fn drop(&mut self) {
+        ports::close_command_publisher(self.0);
+    }
+}
+
+fn cycle_record(
+    t_ns: u64,
+    s: &VehicleState,
+    r: &CycleReport,
+    primary: &str,
+    ticks: &TickStats,
+    event: Option<String>,
+) -> CycleRecord {
+    let t = &r.telemetry;
+    CycleRecord {
+        cycle_id: t.cycle_id,
+        t_ns,
+        state_stamp_ns: s.stamp_ns,
+        state_seq: s.seq,
+        x_m: s.x_m,
+        y_m: s.y_m,
+        yaw_rad: s.yaw_rad,
+        speed_mps: s.speed_mps,
+        steering_actual_rad: s.steering_actual_rad,
+        state_flags: s.flags,
+        mode: r.mode,
+        active_policy: t.active_policy_name(),
+        primary_policy: primary.to_owned(),
+        tc_measured_s: r.tc_measured_s,
+        tc_estimate_s: t.tc_estimate_s,
+        td_estimate_s: t.td_estimate_s,
+        qp_ran: r.qp.is_some(),
+        qp_status: t.qp_status,
+        qp_iterations: t.qp_iterations,
+        qp_solve_time_s: t.qp_solve_time_s,
+        plan_steering_rad: r.first_command.map_or(f64::NAN, |c| c.steering_rad),
+        plan_accel_mps2: r.first_command.map_or(f64::NAN, |c| c.accel_mps2),
+        late: r.late,
+        late_plans: t.late_plans,
+        clamped_commands: t.clamped_commands,
+        fallback_count: t.fallback_count,
+        pre_ticks: ticks.ticks,
+        pre_commands_sent: ticks.commands_sent,
+        pre_missed_ticks: ticks.missed_ticks,
+        pre_minimum_risk_ticks: ticks.minimum_risk_ticks,
+        pre_sink_errors: ticks.sink_errors,
+        fault: r.fault.as_ref().map(|f| f.to_string()),
+        transition: r.transition.as_ref().map(|t| t.to_string()),
+        event,
+    }
+}

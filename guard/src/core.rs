@@ -1618,6 +1618,74 @@ mod tests {
         assert!(core.set_delay("nope").is_err());
     }
 
+    fn behaviour_strategy() -> impl proptest::strategy::Strategy<Value = Behaviour> {
+        use proptest::prelude::*;
+        prop_oneof![
+            6 => Just(Behaviour::Normal),
+            1 => Just(Behaviour::Fault(PolicyFault::Dead)),
+            1 => Just(Behaviour::Fault(PolicyFault::Timeout)),
+            1 => Just(Behaviour::Fault(PolicyFault::CannotAct)),
+            1 => Just(Behaviour::Answer(PolicyAnswer { steering_rad: f64::NAN, accel_mps2: 0.0 })),
+            1 => Just(Behaviour::Answer(PolicyAnswer { steering_rad: 0.0, accel_mps2: 1e9 })),
+            1 => (-1.5f64..1.5, -20.0f64..10.0).prop_map(|(s, a)| Behaviour::Answer(PolicyAnswer { steering_rad: s, accel_mps2: a })),
+        ]
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 24, ..Default::default() })]
+        /// Whatever the policy does and however long cycles take: every forwarded command is
+        /// finite and within the envelope, commands never go back in time (the past is never
+        /// overwritten), a faulty cycle never executes the primary, and the primary comes back
+        /// only after K healthy cycles.
+        #[test]
+        fn the_core_keeps_its_invariants_under_random_faults_and_delays(
+            script in proptest::collection::vec(behaviour_strategy(), 30),
+            tcs_ms in proptest::collection::vec(1u64..45, 30),
+            passthrough in proptest::bool::ANY,
+            k in 1u32..4,
+        ) {
+            let mut c = cfg("influence");
+            c.healthy_cycles_to_recover = k;
+            if passthrough {
+                c.plan = PlanMode::Passthrough;
+            }
+            let mut pol = ScriptedPolicy::new("p", lane_keep);
+            for (i, b) in script.iter().enumerate() {
+                pol = pol.during(i as u64 + 1, i as u64 + 1, b.clone());
+            }
+            let limits = c.envelope_limits();
+            let core = core_with(c, Box::new(pol));
+            let mut l = Loop::new(core, 0.5);
+            let tcs = tcs_ms.clone();
+            l.run(30 * 40 + 50, &mut |id| tcs[((id - 1) as usize).min(29)] * MS);
+            let log = l.pre.sink().commands.lock().unwrap();
+            let mut last_valid_from = 0;
+            for cmd in log.iter() {
+                proptest::prop_assert!(cmd.is_finite());
+                proptest::prop_assert!(cmd.steering_rad.abs() <= limits.steering_max_rad + 1e-12);
+                proptest::prop_assert!(cmd.accel_mps2 >= limits.accel_min_mps2 && cmd.accel_mps2 <= limits.accel_max_mps2);
+                proptest::prop_assert!(cmd.valid_from_ns >= last_valid_from);
+                last_valid_from = cmd.valid_from_ns;
+            }
+            let mut streak = 0u32;
+            let mut in_fallback = false;
+            for r in &l.reports {
+                if r.fault.is_some() {
+                    streak = 0;
+                    proptest::prop_assert!(r.mode == GuardMode::MinimumRisk, "{:?} {:?}", r.mode, r.fault);
+                    in_fallback = true;
+                } else {
+                    streak += 1;
+                    if in_fallback {
+                        let back = r.mode != GuardMode::MinimumRisk;
+                        proptest::prop_assert_eq!(back, streak >= k);
+                        in_fallback = !back;
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn the_core_is_send() {
         fn is_send<T: Send>() {}

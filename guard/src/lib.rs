@@ -17,3 +17,4 @@ pub mod core;
 pub mod config;
 pub mod live;
 pub mod recorder;
+pub mod mlp_policy;

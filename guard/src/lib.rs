@@ -18,3 +18,4 @@ pub mod config;
 pub mod live;
 pub mod recorder;
 pub mod mlp_policy;
+pub mod sim;

@@ -5,6 +5,9 @@
 //! arm to [`Command::run`].
 
 pub mod estimate;
+pub mod replay;
+pub mod run;
+pub mod sim;
 pub mod synth;
 
 use clap::{Parser, Subcommand};
@@ -19,17 +22,26 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run the live guard between a plant and a policy over iceoryx2 (TOML config).
+    Run(run::Args),
+    /// Summarise a flight record written by `guard run`, and export it as CSV.
+    Replay(replay::Args),
     /// Score computation-time estimators (INFLUENCE, calibrated, baselines) on a trace.
     Estimate(estimate::Args),
     /// Write a seeded synthetic computation-time trace (one value per line).
     Synth(synth::Args),
+    /// Simulate a scenario in-process per mode (ideal, unguarded, guard variants): table, CSV, plots.
+    Sim(sim::Args),
 }
 
 impl Command {
     pub fn run(self) -> anyhow::Result<()> {
         match self {
+            Command::Run(a) => run::run(a),
+            Command::Replay(a) => replay::run(a),
             Command::Estimate(a) => estimate::run(a),
             Command::Synth(a) => synth::run(a),
+            Command::Sim(a) => sim::run(a),
         }
     }
 }

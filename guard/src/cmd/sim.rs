@@ -1,0 +1,69 @@
+//! `guard sim`: the deterministic in-process closed-track comparison (`guard::sim`).
+//!
+//! Runs the scenario once per mode (ideal, unguarded, constant bound, INFLUENCE, calibrated
+//! INFLUENCE by default), in parallel, on the simulated clock; prints one table row per mode (or
+//! one JSON object with `--json`) and writes CSV files and PNG plots into `--out`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use guard::sim::{plots, report, run_modes, Keep, Mode, SimSetup};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scenario file (TOML: the plant's format plus `[policy]` and `[guard]` tables).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Comma-separated modes: ideal, unguarded, constant, influence, calibrated, no_shift.
+    #[arg(long, default_value = "ideal,unguarded,constant,influence,calibrated")]
+    pub modes: String,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override `t̂_c` of the `constant` mode, s.
+    #[arg(long)]
+    pub constant_bound: Option<f64>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Directory for the CSV files and PNG plots.
+    #[arg(long, default_value = "out/sim")]
+    pub out: PathBuf,
+    /// Do not write CSV or PNG files.
+    #[arg(long)]
+    pub no_files: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut scenario = plant::scenario::Scenario::load(&args.scenario)
+        .with_context(|| format!("loading scenario {}", args.scenario.display()))?;
+    if let Some(seed) = args.seed {
+        scenario.seed = seed;
+    }
+    let mut setup = SimSetup::from_scenario(scenario)
+        .with_context(|| format!("scenario {}", args.scenario.display()))?;
+    if let Some(c) = args.constant_bound {
+        setup.set_constant_bound_s(c)?;
+    }
+    let modes = Mode::parse_list(&args.modes)?;
+    let keep = Keep {
+        traces: !args.no_files,
+        csv: !args.no_files,
+    };
+    let (mut rep, runs) = run_modes(&setup, &modes, keep)?;
+    if !args.no_files {
+        let mut files = report::write_csv(&args.out, &rep, &runs)?;
+        super::register_plot_font()?;
+        files.extend(plots::write_plots(&args.out, &setup.track, &runs)?);
+        rep.files = files;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&rep)?);
+    } else {
+        print!("{}", rep.table());
+        if !args.no_files {
+            println!("files: {}", args.out.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,432 @@
+//! What a simulated run is made of: the scenario, the policy, the guard's configuration and the
+//! harness settings, parsed and validated once and shared by every mode.
+//!
+//! # The scenario's `[guard]` table
+//!
+//! Any field of [`GuardConfig`] (`guard::core`), plus a `[guard.sim]` sub-table of harness
+//! settings ([`SimSettings`]). Fields not given are derived from the scenario, so that by
+//! default the guard knows the plant it protects exactly as far as Eq. (1) can describe it:
+//!
+//! | guard field | default |
+//! | --- | --- |
+//! | `t_a_s` | the scenario's `t_a_s` |
+//! | `model.wheelbase_m`, `model.c_r`, `model.k_delta_per_s` | the vehicle's |
+//! | `steering_max_rad`, `steering_rate_max_radps` | the vehicle's actuator limits |
+//! | `accel_min_mps2`, `accel_max_mps2` | `-brake_max_mps2`, `accel_max_mps2` of the vehicle |
+//! | `friction_mu` | the vehicle's `mu * min(D_front, D_rear)` (its tyres' friction limit) |
+//! | `mrm_decel_mps2` | the core's default, capped at the vehicle's braking |
+//! | `delay` | set per mode (see [`Mode`]); a value here is ignored |
+//!
+//! Anything else keeps `GuardConfig`'s defaults. Setting a field overrides the derivation, e.g.
+//! `model.k_delta_per_s = 24.0` makes the guard's lag model wrong on purpose (the sweep's
+//! mismatch axis). Unknown keys are errors that name the key.
+
+use std::path::PathBuf;
+
+use plant::compute_delay::{DelayModel, DelayModelError};
+use plant::scenario::{Scenario, ScenarioError};
+use plant::track::Track;
+use plant::vehicle::{VehicleParams, GRAVITY_MPS2};
+use policy_example::unguarded::{policy_for, PolicyTable, UnguardedError};
+use policy_example::DrivingPolicy;
+use serde::{Deserialize, Serialize};
+
+use crate::core::{ConfigError, GuardConfig, PlanMode};
+
+/// One way of driving the scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// The policy's training conditions: no computation time, no `t_a`, no steering lag (the
+    /// plant's `K_delta` raised to [`SimSettings::ideal_k_delta_per_s`] and its rate limit to
+    /// [`SimSettings::ideal_steering_rate_max_radps`]), the policy queried every control period
+    /// on the same dynamic plant, its command applied at once.
+    Ideal,
+    /// The scenario's delays, the policy alone: each cycle's command is sent when computed.
+    Unguarded,
+    /// The guard with the paper's baseline bound: `t̂_c` a constant
+    /// ([`SimSettings::constant_bound_s`]).
+    Constant,
+    /// The guard with INFLUENCE ([`SimSettings::influence`]).
+    Influence,
+    /// The guard with coverage-calibrated INFLUENCE ([`SimSettings::calibrated`]).
+    Calibrated,
+    /// The guard's Plan-B QP without any delay compensation (`delay = "none"`: no shift, plans
+    /// start when committed): how much of the result is the lag compensation alone. Not run
+    /// by default.
+    NoShift,
+}
+
+impl Mode {
+    /// The modes run when none are asked for.
+    pub const DEFAULT: [Mode; 5] = [
+        Mode::Ideal,
+        Mode::Unguarded,
+        Mode::Constant,
+        Mode::Influence,
+        Mode::Calibrated,
+    ];
+
+    pub const ALL: [Mode; 6] = [
+        Mode::Ideal,
+        Mode::Unguarded,
+        Mode::Constant,
+        Mode::Influence,
+        Mode::Calibrated,
+        Mode::NoShift,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Ideal => "ideal",
+            Mode::Unguarded => "unguarded",
+            Mode::Constant => "constant",
+            Mode::Influence => "influence",
+            Mode::Calibrated => "calibrated",
+            Mode::NoShift => "no_shift",
+        }
+    }
+
+    /// Whether the guard runs in this mode.
+    pub fn is_guarded(self) -> bool {
+        !matches!(self, Mode::Ideal | Mode::Unguarded)
+    }
+
+    /// Parses `ideal`, `unguarded`, `constant`, `influence`, `calibrated`, `no_shift`.
+    pub fn parse(s: &str) -> Result<Mode, SimError> {
+        let s = s.trim();
+        Mode::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| SimError::Field {
+                field: "modes".into(),
+                reason: format!(
+                    "unknown mode {s:?} (known: {})",
+                    Mode::ALL.map(Mode::name).join(", ")
+                ),
+            })
+    }
+
+    /// A comma-separated list (`ideal,unguarded,...`), duplicates removed, order kept.
+    pub fn parse_list(s: &str) -> Result<Vec<Mode>, SimError> {
+        let mut out = Vec::new();
+        for part in s.split(',').filter(|p| !p.trim().is_empty()) {
+            let m = Mode::parse(part)?;
+            if !out.contains(&m) {
+                out.push(m);
+            }
+        }
+        if out.is_empty() {
+            return Err(SimError::Field {
+                field: "modes".into(),
+                reason: "no mode given".into(),
+            });
+        }
+        Ok(out)
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The `[guard.sim]` table: how the harness drives the guard. Every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimSettings {
+    /// Shortest time between two guard cycle starts, s. A cycle never starts while the previous
+    /// one is computing, so with computation times above this the guard plans back to back.
+    /// Default: the policy's control period (the unguarded policy's own cycle), so both get the
+    /// same number of chances to react.
+    pub cycle_period_s: Option<f64>,
+    /// Pre-compensator tick, s (its rate is higher than planning: it executes the buffer slot of
+    /// "now").
+    pub precompensator_period_s: f64,
+    /// Rows of the per-mode CSV and points of the plots, s (events and statistics are taken at
+    /// the plant's 1 kHz regardless).
+    pub record_period_s: f64,
+    /// Estimator spec of the `influence` mode (see `guard::estimators`).
+    pub influence: String,
+    /// Estimator spec of the `calibrated` mode.
+    pub calibrated: String,
+    /// `t̂_c` of the `constant` mode, s. Default: the delay model's worst case
+    /// ([`worst_case_s`]): the trace's maximum, a uniform model's upper end, a constant, or a
+    /// Gaussian's mean + 4 std + spike.
+    pub constant_bound_s: Option<f64>,
+    /// The plant's `K_delta` in the `ideal` mode, 1/s (1000: a 1 ms time constant, resolved by
+    /// the plant's 1 ms RK4 step; "infinite" would make RK4 unstable).
+    pub ideal_k_delta_per_s: f64,
+    /// The plant's steering-rate limit in the `ideal` mode, rad/s.
+    pub ideal_steering_rate_max_radps: f64,
+    /// A run ends (as a crash) when the car is this far beyond a track bound, m. Closer, it may
+    /// come back; each excursion counts as one off-track event.
+    pub runoff_m: f64,
+}
+
+impl Default for SimSettings {
+    fn default() -> Self {
+        Self {
+            cycle_period_s: None,
+            precompensator_period_s: 0.001,
+            record_period_s: 0.05,
+            influence: "influence".into(),
+            calibrated: "calibrated:0.05".into(),
+            constant_bound_s: None,
+            ideal_k_delta_per_s: 1000.0,
+            ideal_steering_rate_max_radps: 100.0,
+            runoff_m: 10.0,
+        }
+    }
+}
+
+/// Errors of the simulation harness.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error("scenario: {0}")]
+    Policy(#[from] UnguardedError),
+    #[error("scenario [guard]: {0}")]
+    Guard(#[from] ConfigError),
+    #[error("scenario [guard.sim]: {0}")]
+    Settings(String),
+    #[error("scenario field `{field}`: {reason}")]
+    Field { field: String, reason: String },
+    #[error("scenario field `compute_delay`: {0}")]
+    Delay(#[from] DelayModelError),
+    #[error("plant: {0}")]
+    Plant(#[from] plant::sim::SimError),
+    #[error("cannot write {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("plot {what}: {reason}")]
+    Plot { what: String, reason: String },
+}
+
+fn field(field: impl Into<String>, reason: impl Into<String>) -> SimError {
+    SimError::Field {
+        field: field.into(),
+        reason: reason.into(),
+    }
+}
+
+/// The largest computation time the model can produce (for the constant-bound baseline).
+/// Gaussian models have no maximum: mean + 4 std (+ the spike) stands in for it.
+pub fn worst_case_s(model: &DelayModel) -> Result<f64, DelayModelError> {
+    Ok(match model {
+        DelayModel::Constant { seconds } => *seconds,
+        DelayModel::Uniform { max_s, .. } => *max_s,
+        DelayModel::GaussianSpikes {
+            mean_s,
+            std_s,
+            spike_prob,
+            spike_s,
+        } => mean_s + 4.0 * std_s + if *spike_prob > 0.0 { *spike_s } else { 0.0 },
+        DelayModel::Trace { .. } => model
+            .trace_values()?
+            .unwrap_or_default()
+            .into_iter()
+            .fold(0.0, f64::max),
+    })
+}
+
+/// Everything a run needs, resolved once from a scenario.
+#[derive(Debug, Clone)]
+pub struct SimSetup {
+    pub scenario: Scenario,
+    pub track: Track,
+    pub vehicle: VehicleParams,
+    pub policy: DrivingPolicy,
+    /// The policy's own control period (unguarded and ideal), s.
+    pub control_period_s: f64,
+    /// The guard's configuration; `delay` is set per mode.
+    pub guard: GuardConfig,
+    pub settings: SimSettings,
+    pub delay_model: DelayModel,
+    /// `t̂_c` of the constant-bound mode, s.
+    pub constant_bound_s: f64,
+}
+
+impl SimSetup {
+    /// Resolves a loaded scenario.
+    pub fn from_scenario(scenario: Scenario) -> Result<SimSetup, SimError> {
+        let track = scenario.load_track()?;
+        let vehicle = scenario.vehicle_params()?;
+        let table = PolicyTable::from_scenario(&scenario)?;
+        let policy = policy_for(&scenario, &table)?;
+        let (guard, settings) = guard_config(&scenario, &vehicle, scenario.guard.as_ref())?;
+        let delay_model = scenario.compute_delay_model();
+        let constant_bound_s = match settings.constant_bound_s {
+            Some(s) => s,
+            None => worst_case_s(&delay_model)?,
+        };
+        let setup = SimSetup {
+            control_period_s: table.control_period_s,
+            scenario,
+            track,
+            vehicle,
+            policy,
+            guard,
+            settings,
+            delay_model,
+            constant_bound_s,
+        };
+        setup.validate()?;
+        Ok(setup)
+    }
+
+    /// Loads and resolves a scenario file.
+    pub fn load(path: &std::path::Path) -> Result<SimSetup, SimError> {
+        Self::from_scenario(Scenario::load(path)?)
+    }
+
+    fn validate(&self) -> Result<(), SimError> {
+        let s = &self.settings;
+        let positive = [
+            (
+                "guard.sim.precompensator_period_s",
+                s.precompensator_period_s,
+            ),
+            ("guard.sim.record_period_s", s.record_period_s),
+            ("guard.sim.ideal_k_delta_per_s", s.ideal_k_delta_per_s),
+            (
+                "guard.sim.ideal_steering_rate_max_radps",
+                s.ideal_steering_rate_max_radps,
+            ),
+            ("guard.sim.runoff_m", s.runoff_m),
+        ];
+        for (f, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(field(f, format!("must be a finite number > 0, got {v}")));
+            }
+        }
+        if let Some(p) = s.cycle_period_s {
+            if !(p.is_finite() && p > 0.0) {
+                return Err(field(
+                    "guard.sim.cycle_period_s",
+                    format!("must be a finite number > 0, got {p}"),
+                ));
+            }
+        }
+        if !(self.constant_bound_s.is_finite() && self.constant_bound_s >= 0.0) {
+            return Err(field(
+                "guard.sim.constant_bound_s",
+                format!(
+                    "must be a finite number >= 0, got {}",
+                    self.constant_bound_s
+                ),
+            ));
+        }
+        // Each mode's estimator must build (the error names the spec).
+        for m in [
+            Mode::Constant,
+            Mode::Influence,
+            Mode::Calibrated,
+            Mode::NoShift,
+        ] {
+            self.guard_config(m)?;
+        }
+        Ok(())
+    }
+
+    /// Sets `t̂_c` of the constant-bound mode, s.
+    pub fn set_constant_bound_s(&mut self, s: f64) -> Result<(), SimError> {
+        let old = std::mem::replace(&mut self.constant_bound_s, s);
+        if let Err(e) = self.validate() {
+            self.constant_bound_s = old;
+            return Err(e);
+        }
+        Ok(())
+    }
+
+    /// Shortest time between two guard cycle starts, s.
+    pub fn cycle_period_s(&self) -> f64 {
+        self.settings
+            .cycle_period_s
+            .unwrap_or(self.control_period_s)
+    }
+
+    /// The delay spec of a guarded mode.
+    pub fn delay_spec(&self, mode: Mode) -> Option<String> {
+        match mode {
+            Mode::Ideal | Mode::Unguarded => None,
+            Mode::Constant => Some(format!("constant:{}", self.constant_bound_s)),
+            Mode::Influence => Some(self.settings.influence.clone()),
+            Mode::Calibrated => Some(self.settings.calibrated.clone()),
+            Mode::NoShift => Some("none".into()),
+        }
+    }
+
+    /// The guard's configuration for a guarded mode (validated).
+    pub fn guard_config(&self, mode: Mode) -> Result<GuardConfig, SimError> {
+        let mut cfg = self.guard.clone();
+        cfg.plan = PlanMode::PlanB;
+        cfg.delay = self
+            .delay_spec(mode)
+            .ok_or_else(|| field("modes", format!("mode {mode} runs without the guard")))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// The guard configuration and harness settings from the scenario's `[guard]` table (module
+/// docs), with defaults derived from the scenario.
+pub fn guard_config(
+    sc: &Scenario,
+    vehicle: &VehicleParams,
+    table: Option<&toml::Table>,
+) -> Result<(GuardConfig, SimSettings), SimError> {
+    let mut cfg = GuardConfig {
+        t_a_s: sc.t_a_s,
+        steering_max_rad: vehicle.steering_max_rad,
+        steering_rate_max_radps: vehicle.steering_rate_max_radps,
+        accel_min_mps2: -vehicle.brake_max_mps2,
+        accel_max_mps2: vehicle.accel_max_mps2,
+        friction_mu: vehicle.max_lateral_accel_mps2() / GRAVITY_MPS2,
+        ..GuardConfig::default()
+    };
+    cfg.model.wheelbase_m = vehicle.wheelbase_m();
+    cfg.model.c_r = vehicle.c_r;
+    cfg.model.k_delta_per_s = vehicle.k_delta_per_s;
+    cfg.mrm_decel_mps2 = cfg.mrm_decel_mps2.min(vehicle.brake_max_mps2);
+    // Any history the shift could need, whatever the scenario's t_a.
+    cfg.buffer_history_s = cfg
+        .buffer_history_s
+        .max(2.0 * (cfg.t_a_s + cfg.stale_state_s + cfg.cycle_deadline_s));
+
+    let mut settings = SimSettings::default();
+    if let Some(table) = table {
+        let mut user = table.clone();
+        if let Some(sim) = user.remove("sim") {
+            settings = sim
+                .try_into()
+                .map_err(|e: toml::de::Error| SimError::Settings(e.message().to_string()))?;
+        }
+        let mut merged = toml::Table::try_from(&cfg)
+            .map_err(|e| field("guard", format!("cannot represent the defaults: {e}")))?;
+        merge(&mut merged, user);
+        cfg = toml::Value::Table(merged)
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Toml(e))?;
+    }
+    // A plain number per mode; the table's own `delay` has no meaning here.
+    cfg.delay = "none".into();
+    cfg.validate()?;
+    Ok((cfg, settings))
+}
+
+/// Writes `user` over `base`, descending into tables so `[guard.model]` can set one field.
+fn merge(base: &mut toml::Table, user: toml::Table) {
+    for (k, v) in user {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(u)) => merge(b, u),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}

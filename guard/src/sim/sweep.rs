@@ -1,0 +1,1 @@
+//! The robustness sweep (placeholder while the harness is brought up).

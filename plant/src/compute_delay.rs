@@ -1055,4 +1055,33 @@ mod tests {
         assert!(e.to_string().contains("line 2"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
+
+    mod props {
+        use super::super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            /// Any non-negative finite values survive a round trip through each of the three
+            /// formats (Rust's `{}` float formatting is exact).
+            #[test]
+            fn every_format_round_trips(
+                xs in proptest::collection::vec(0.0f64..10.0, 1..50),
+                col in 0usize..3,
+            ) {
+                let per_line: String = xs.iter().map(|v| format!("{v}\n")).collect();
+                prop_assert_eq!(parse_trace(&per_line, None).unwrap(), xs.clone());
+                let one_line = xs.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", ");
+                prop_assert_eq!(parse_trace(&one_line, None).unwrap(), xs.clone());
+                let columns: String = xs
+                    .iter()
+                    .map(|v| {
+                        let mut row = vec!["1.5".to_string(); 3];
+                        row[col] = v.to_string();
+                        format!("{}  # row\n", row.join(" \t"))
+                    })
+                    .collect();
+                prop_assert_eq!(parse_trace(&columns, Some(col)).unwrap(), xs);
+            }
+        }
+    }
 }

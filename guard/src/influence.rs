@@ -565,7 +565,7 @@ mod tests {
 
     /// Noise-free step from 20 ms to 40 ms after 30 samples at 20 ms: the prediction is within
     /// 2 ms (10% of the step) of the new level within 5 samples and stays there (it overshoots
-    /// by at most 1.7 ms, as the RLS model briefly over-corrects). After a long quiet stretch
+    /// by less than 1.8 ms, as the RLS model briefly over-corrects). After a long quiet stretch
     /// the filter is much slower: see `tests/influence_step.rs`.
     #[test]
     fn step_change_is_tracked_within_5_samples() {
@@ -574,9 +574,12 @@ mod tests {
             f.observe(0.020).unwrap();
         }
         let mut settled_at = None;
+        let mut overshoot: f64 = 0.0;
         for i in 0..200 {
             f.observe(0.040).unwrap();
-            let err = (f.prediction_s().unwrap() - 0.040).abs();
+            let pred = f.prediction_s().unwrap();
+            overshoot = overshoot.max(pred - 0.040);
+            let err = (pred - 0.040).abs();
             match settled_at {
                 None if err < 0.002 => settled_at = Some(i + 1),
                 Some(_) => assert!(err < 0.002, "left the band at {i}: {err}"),
@@ -584,6 +587,7 @@ mod tests {
             }
         }
         let k = settled_at.expect("never settled");
+        assert!(overshoot < 0.0018, "overshoot {overshoot}");
         assert!(k <= 5, "took {k} samples");
     }
 

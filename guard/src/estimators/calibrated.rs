@@ -4,8 +4,9 @@
 //! # Rule
 //!
 //! The INFLUENCE filter runs unchanged (Eq. 3a-3n); only the multiplier of its spread is learned.
-//! With `b_n = x_{n|n-1} + beta_n sqrt(p_{n|n-1})` the bound made before sample `n`, and
-//! `err_n = 1` if `t_{c,n} > b_n` (a miss), else 0:
+//! With `b_n = x_{n|n-1} + beta_n s_n` the bound made before sample `n`, where the spread `s_n`
+//! is the innovation standard deviation `sqrt(p_{n|n-1} + r_{n-1})` by default (or the paper's
+//! `sqrt(p_{n|n-1})` with `spread=std`), and `err_n = 1` if `t_{c,n} > b_n` (a miss), else 0:
 //!
 //! ```text
 //! ln beta_{n+1} = ln beta_n + eta (err_n - alpha)
@@ -15,8 +16,8 @@
 //! lowered by `exp(-eta alpha)`. This is the adaptive conformal inference update of Gibbs &
 //! Candès (2021, "Adaptive conformal inference under distribution shift") in its
 //! quantile-tracking form (Angelopoulos, Candès & Tibshirani 2023, "Conformal PID control"),
-//! applied to the conformity score `s_n = ln((t_{c,n} - x_{n|n-1}) / sqrt(p_{n|n-1}))`: a miss
-//! is exactly `s_n > ln beta_n`. Working in log space keeps `beta > 0` (so the bound never falls
+//! applied to the conformity score `ln((t_{c,n} - x_{n|n-1}) / s_n)`: a miss is exactly that
+//! score exceeding `ln beta_n`. Working in log space keeps `beta > 0` (so the bound never falls
 //! below the prediction) and makes the step size independent of the trace's time scale.
 //!
 //! # Guarantee
@@ -27,7 +28,7 @@
 //! (1/T) sum_n err_n - alpha = (ln beta_{T+1} - ln beta_1) / (eta T).
 //! ```
 //!
-//! `ln beta` can only rise after a miss, which needs `beta_n < (t - x)/sqrt(p)`; so if the
+//! `ln beta` can only rise after a miss, which needs `beta_n < (t - x)/s_n`; so if the
 //! normalised score is bounded by `S`, `ln beta_n <= max(ln beta_1, ln S) + eta (1 - alpha)` and
 //!
 //! ```text
@@ -81,7 +82,9 @@ impl Default for CalibratedParams {
     }
 }
 
-/// INFLUENCE with an online-calibrated multiplier.
+/// INFLUENCE with an online-calibrated multiplier. Why the innovation spread is the default:
+/// with `sqrt(p)` the multiplier climbs into the hundreds on long runs and single bounds reach
+/// seconds after a burst (`docs/influence.md`).
 #[derive(Debug, Clone)]
 pub struct Calibrated {
     pub(crate) name: String,

@@ -670,9 +670,30 @@ impl Grid {
                     }
                 }
             }
-            // Every segment not yet seen lies in cells of ring r+1 or beyond, at least
-            // r cells away from the query in one axis.
-            let reach = r as f64 * self.cell_m;
+            // Every segment not yet seen lies outside the square of searched cells (or
+            // nowhere, on a side where that square already reaches the grid's edge), so it is
+            // at least as far as the nearest open side of the square.
+            let c = self.cell_m;
+            let open = |lo_cell: i64, hi_cell: i64, v: f64, origin: f64, n: usize| {
+                let lo = if lo_cell <= 0 {
+                    f64::INFINITY
+                } else {
+                    v - (origin + lo_cell as f64 * c)
+                };
+                let hi = if hi_cell >= n as i64 - 1 {
+                    f64::INFINITY
+                } else {
+                    origin + (hi_cell + 1) as f64 * c - v
+                };
+                lo.min(hi)
+            };
+            let reach = open(qx - r, qx + r, x, self.origin_x, self.nx).min(open(
+                qy - r,
+                qy + r,
+                y,
+                self.origin_y,
+                self.ny,
+            ));
             if best.dist2 <= reach * reach {
                 break;
             }

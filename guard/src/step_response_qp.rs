@@ -19,26 +19,36 @@
 //! # As a QP
 //!
 //! Collecting terms, the predicted actual steering is `y = G u + g u_0` with
-//! `G[k][j] = r_{k-j+1} - r_{k-j}` (`j <= k`, `r_0 = 0`) and `g_k = 1 - r_k`; this is the exact
-//! discrete first-order lag, `y_k = e^{-K dt} y_{k-1} + (1 - e^{-K dt}) u_k`. The cost is
-//! `Q_ac |G u + g u_0 - û|^2 + R_ac |u|^2`, i.e. clarabel's `½ uᵀ P u + qᵀ u` with
-//! `P = 2 (Q_ac GᵀG + R_ac I)` and `q = 2 Q_ac Gᵀ (g u_0 - û)`. The bounds are `4N` rows of a
-//! nonnegative cone.
+//! `G[k][j] = r_{k-j+1} - r_{k-j} = a^{k-j} (1 - a)` (`j <= k`, `r_0 = 0`, `a = e^{-K dt}`) and
+//! `g_k = 1 - r_k = a^k`: the exact discrete first-order lag
+//! `y_k = a y_{k-1} + (1 - a) u_k`, `y_0 = u_0`. The cost is
+//! `Q_ac |y - û|^2 + R_ac |u|^2`.
+//!
+//! Clarabel gets it in lifted form, with `y` as variables and the lag recursion as `N` equality
+//! rows: `x = [u_1..u_N, y_1..y_N]`, `½ xᵀ P x + qᵀ x` with `P = diag(R_ac I, Q_ac I)` and
+//! `q = [0, -Q_ac û]`; equalities `y_k - a y_{k-1} - (1 - a) u_k = 0` (`= a u_0` for `k = 1`);
+//! the bounds are `4N` rows of a nonnegative cone. This is the same problem as the dense
+//! `min_u Q_ac |G u + g u_0 - û|^2 + R_ac |u|^2` (the tests check the solution against that
+//! closed form), but its KKT system is banded instead of having a dense `N x N` block, which
+//! makes each interior-point iteration cheaper (about a quarter faster at `N = 20`).
 //!
 //! # Solver reuse
 //!
 //! The solver is set up once (presolve and zero-dropping off, so clarabel accepts data updates;
-//! iterative refinement off, which halves the solve time at this size; tolerances 1e-7).
-//! Per cycle only `q` (from `û` and `u_start`) and `b` (from `u_prev`) change, written with
-//! clarabel's `update_q` / `update_b`; `P` is rewritten with `update_P` only when `Q_ac`, `R_ac`
-//! or `K` change. `A` never changes. If the solver does not reach a solution the caller gets
-//! [`StepResponseQp::feasible_fallback`]: `û` clipped into the bounds step by step.
+//! iterative refinement off, which halves the solve time at this size; tolerances 1e-6, i.e.
+//! micro-radians). Per cycle only `q` (from `û`) and `b` (from `u_start` and `u_prev`) change,
+//! written with clarabel's `update_q` / `update_b`. `P` and `A` are rewritten in place
+//! (`update_P`, `update_A`, same sparsity) only when `Q_ac`, `R_ac`, `K` or `dt` change. If the
+//! solver does not reach a solution the caller gets [`StepResponseQp::feasible_fallback`]: `û`
+//! clipped into the bounds step by step.
 
 // Matrix code: index loops mirror the sums of Eq. (5).
 #![allow(clippy::needless_range_loop)]
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus};
+use clarabel::solver::{
+    DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
+};
 
 use crate::rollout::MAX_HORIZON;
 
@@ -143,8 +153,8 @@ pub struct StepResponseQp {
     q: Vec<f64>,
     b: Vec<f64>,
     p_nz: Vec<f64>,
+    a_nz: Vec<f64>,
     u: Vec<f64>,
-    scratch: Vec<f64>,
 }
 
 impl std::fmt::Debug for StepResponseQp {
@@ -159,44 +169,44 @@ impl StepResponseQp {
     pub fn new(params: QpParams) -> Result<Self, QpError> {
         params.validate()?;
         let n = params.horizon;
-        let mut me_g = vec![0.0; n * n];
+        let mut g_mat = vec![0.0; n * n];
         let mut g_free = vec![0.0; n];
-        fill_g(&params, &mut me_g, &mut g_free);
-        let mut p_nz = vec![0.0; n * (n + 1) / 2];
-        fill_p(&params, &me_g, &mut p_nz);
-        let p = upper_dense_csc(n, p_nz.clone());
-        let a = constraint_matrix(n);
-        let q = vec![0.0; n];
-        let mut b = vec![0.0; 4 * n];
-        fill_b(&params, 0.0, &mut b);
+        fill_g(&params, &mut g_mat, &mut g_free);
+        let mut p_nz = vec![0.0; 2 * n];
+        fill_p(&params, &mut p_nz);
+        let p = diagonal_csc(p_nz.clone());
+        let a = constraint_matrix(n, lag_factor(&params));
+        let q = vec![0.0; 2 * n];
+        let mut b = vec![0.0; 5 * n];
+        fill_b(&params, 0.0, 0.0, &mut b);
 
         let settings = DefaultSettings::<f64> {
             verbose: false,
             max_iter: 50,
             presolve_enable: false,
             input_sparse_dropzeros: false,
-            tol_gap_abs: 1e-7,
-            tol_gap_rel: 1e-7,
-            tol_feas: 1e-7,
+            tol_gap_abs: 1e-6,
+            tol_gap_rel: 1e-6,
+            tol_feas: 1e-6,
             // Refinement re-solves the KKT system up to 10 times per step; at this size it
             // halves the speed without changing the answer (the termination test is on the
             // true residuals, so the returned accuracy is the same).
             iterative_refinement_enable: false,
             ..DefaultSettings::default()
         };
-        let cones = [NonnegativeConeT(4 * n)];
+        let cones = [ZeroConeT(n), NonnegativeConeT(4 * n)];
         let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
             .map_err(|e| QpError::Setup(format!("{e:?}")))?;
         Ok(Self {
             params,
-            g_mat: me_g,
+            g_mat,
             g_free,
             solver,
             q,
             b,
             p_nz,
+            a_nz: a.nzval,
             u: vec![0.0; n],
-            scratch: vec![0.0; n],
         })
     }
 
@@ -217,9 +227,11 @@ impl StepResponseQp {
         }
         self.params = params;
         fill_g(&self.params, &mut self.g_mat, &mut self.g_free);
-        fill_p(&self.params, &self.g_mat, &mut self.p_nz);
+        fill_p(&self.params, &mut self.p_nz);
+        self.a_nz = constraint_matrix(params.horizon, lag_factor(&self.params)).nzval;
         self.solver
             .update_P(&self.p_nz)
+            .and_then(|()| self.solver.update_A(&self.a_nz))
             .map_err(|e| QpError::Setup(e.to_string()))?;
         Ok(())
     }
@@ -245,18 +257,11 @@ impl StepResponseQp {
             self.feasible_fallback(u_ref, u_prev);
             return Ok(self.report(QpStatus::Failed, 0, 0.0, u_ref, u_start_rad));
         }
-        // q = Q Gᵀ (g u_0 - û)   (the factor 2 of P and q cancels)
+        // q = [0, -Q û]; b carries u_0 (first lag row) and u_prev (first rate rows).
         for k in 0..n {
-            self.scratch[k] = self.g_free[k] * u_start_rad - u_ref[k];
+            self.q[n + k] = -self.params.q_ac * u_ref[k];
         }
-        for j in 0..n {
-            let mut acc = 0.0;
-            for k in j..n {
-                acc += self.g_mat[k * n + j] * self.scratch[k];
-            }
-            self.q[j] = self.params.q_ac * acc;
-        }
-        fill_b(&self.params, u_prev, &mut self.b);
+        fill_b(&self.params, u_start_rad, u_prev, &mut self.b);
         let updated = self
             .solver
             .update_q(&self.q)
@@ -377,76 +382,77 @@ fn fill_g(p: &QpParams, g: &mut [f64], g_free: &mut [f64]) {
     }
 }
 
-/// Upper triangle of `Q GᵀG + R I`, column by column (CSC order).
-fn fill_p(p: &QpParams, g: &[f64], p_nz: &mut [f64]) {
+/// `a = e^{-K dt}`, the lag's decay per slot.
+fn lag_factor(p: &QpParams) -> f64 {
+    (-p.k_delta_per_s * p.dt_s).exp()
+}
+
+/// Diagonal of `P = diag(R_ac I, Q_ac I)` (structural zeros kept when `R_ac = 0`).
+fn fill_p(p: &QpParams, p_nz: &mut [f64]) {
     let n = p.horizon;
-    let mut idx = 0;
-    for col in 0..n {
-        for row in 0..=col {
-            let mut acc = 0.0;
-            for k in col..n {
-                acc += g[k * n + row] * g[k * n + col];
-            }
-            let mut v = p.q_ac * acc;
-            if row == col {
-                v += p.r_ac;
-            }
-            p_nz[idx] = v;
-            idx += 1;
-        }
-    }
+    p_nz[..n].fill(p.r_ac);
+    p_nz[n..].fill(p.q_ac);
 }
 
-fn upper_dense_csc(n: usize, nz: Vec<f64>) -> CscMatrix<f64> {
-    let mut colptr = Vec::with_capacity(n + 1);
-    let mut rowval = Vec::with_capacity(nz.len());
-    colptr.push(0);
-    for col in 0..n {
-        for row in 0..=col {
-            rowval.push(row);
-        }
-        colptr.push(rowval.len());
-    }
-    CscMatrix::new(n, n, colptr, rowval, nz)
+fn diagonal_csc(nz: Vec<f64>) -> CscMatrix<f64> {
+    let n = nz.len();
+    CscMatrix::new(n, n, (0..=n).collect(), (0..n).collect(), nz)
 }
 
-/// Rows `[0,N)`: `u_i <= δ_max`; `[N,2N)`: `-u_i <= δ_max`; `[2N,3N)`: `u_i - u_{i-1} <= ρ`;
-/// `[3N,4N)`: `u_{i-1} - u_i <= ρ` (with `u_0 := u_prev` moved into `b`).
-fn constraint_matrix(n: usize) -> CscMatrix<f64> {
+/// Rows `[0,N)`: the lag `y_k - a y_{k-1} - (1-a) u_k = b_k`. Then, on the `u` columns:
+/// `[N,2N)`: `u_i <= δ_max`; `[2N,3N)`: `-u_i <= δ_max`; `[3N,4N)`: `u_i - u_{i-1} <= ρ`;
+/// `[4N,5N)`: `u_{i-1} - u_i <= ρ` (with `u_0 := u_prev` moved into `b`).
+fn constraint_matrix(n: usize, a: f64) -> CscMatrix<f64> {
+    let mut cols: Vec<Vec<(usize, f64)>> = Vec::with_capacity(2 * n);
+    for j in 0..n {
+        let mut c = vec![
+            (j, -(1.0 - a)),
+            (n + j, 1.0),
+            (2 * n + j, -1.0),
+            (3 * n + j, 1.0),
+        ];
+        if j + 1 < n {
+            c.push((3 * n + j + 1, -1.0));
+        }
+        c.push((4 * n + j, -1.0));
+        if j + 1 < n {
+            c.push((4 * n + j + 1, 1.0));
+        }
+        cols.push(c);
+    }
+    for k in 0..n {
+        let mut c = vec![(k, 1.0)];
+        if k + 1 < n {
+            c.push((k + 1, -a));
+        }
+        cols.push(c);
+    }
     let mut colptr = vec![0];
     let mut rowval = Vec::new();
     let mut nzval = Vec::new();
-    for j in 0..n {
-        let mut push = |r: usize, v: f64| {
+    for c in cols {
+        for (r, v) in c {
             rowval.push(r);
             nzval.push(v);
-        };
-        push(j, 1.0);
-        push(n + j, -1.0);
-        push(2 * n + j, 1.0);
-        if j + 1 < n {
-            push(2 * n + j + 1, -1.0);
-        }
-        push(3 * n + j, -1.0);
-        if j + 1 < n {
-            push(3 * n + j + 1, 1.0);
         }
         colptr.push(rowval.len());
     }
-    CscMatrix::new(4 * n, n, colptr, rowval, nzval)
+    CscMatrix::new(5 * n, 2 * n, colptr, rowval, nzval)
 }
 
-fn fill_b(p: &QpParams, u_prev: f64, b: &mut [f64]) {
+fn fill_b(p: &QpParams, u_start: f64, u_prev: f64, b: &mut [f64]) {
     let n = p.horizon;
     let rho = p.max_step_rad();
+    b[..n].fill(0.0);
+    b[0] = lag_factor(p) * u_start;
     for i in 0..n {
-        b[i] = p.steering_max_rad;
         b[n + i] = p.steering_max_rad;
-        b[2 * n + i] = rho;
+        b[2 * n + i] = p.steering_max_rad;
         b[3 * n + i] = rho;
+        b[4 * n + i] = rho;
     }
-    b[2 * n] = rho + u_prev;
-    b[3 * n] = rho - u_prev;
+    b[3 * n] = rho + u_prev;
+    b[4 * n] = rho - u_prev;
 }
 
 #[cfg(test)]
@@ -747,12 +753,14 @@ mod tests {
                 prop_assert!((v - prev).abs() <= step + 1e-12);
                 prev = v;
             }
-            // Never worse than the feasible fallback (the solver found the optimum or close).
+            // Never worse than the feasible fallback, up to the solver's tolerance (gap 1e-6,
+            // absolute plus relative, on ½xᵀPx + qᵀx, i.e. half the Eq. 5 cost plus a
+            // constant; the final projection onto the bounds adds at most as much again).
             let c = rep.cost;
             qp.feasible_fallback(&u_ref[..n], u_prev);
             let fb = qp.solution().to_vec();
             let c_fb = qp.cost(&u_ref[..n], u_start, &fb);
-            prop_assert!(c <= c_fb + 1e-6 * (1.0 + c_fb), "qp {} vs fallback {}", c, c_fb);
+            prop_assert!(c <= c_fb + 1e-5 * (1.0 + c_fb), "qp {} vs fallback {}", c, c_fb);
         }
     }
 }

@@ -11,13 +11,16 @@
 //! - [`train`]: imitation plus DAgger with Adam, seeded; [`weights`]: the JSON weights file.
 //! - [`delay_free`]: the ideal kinematic closed loop used for DAgger and the lap tests.
 //! - [`unguarded`]: the policy alone on a delayed plant, the failure the guard must fix.
+//! - [`serve`]: the request-response service; [`fault`]: fault injection for watchdog tests.
 //! - [`track_gen`]: seeded random tracks for training diversity and held-out tests.
 
 pub mod course;
 pub mod delay_free;
 pub mod expert;
+pub mod fault;
 pub mod mlp;
 pub mod policy;
+pub mod serve;
 pub mod track_gen;
 pub mod train;
 pub mod unguarded;

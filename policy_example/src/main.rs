@@ -5,8 +5,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
+use ipc_schema::transport::{remove_domain_if_unused, DomainNode, Wake};
 use plant::track::Track;
 use policy_example::delay_free::{drive, start_state, DriveConfig};
+use policy_example::fault::{parse_latency, FaultConfig, FaultInjector, CRASH_EXIT_CODE};
+use policy_example::serve::{precise_sleep, serve, ServeExit};
 use policy_example::train::{train, TrainConfig, TrainEvent};
 use policy_example::unguarded;
 use policy_example::weights::{self, WeightsFile};
@@ -70,6 +73,18 @@ enum Command {
         #[arg(long, default_value_t = 0.01)]
         dt: f64,
     },
+    /// Serve the policy on `delayguard/<domain>/policy/<name>` until SIGINT or SIGTERM.
+    Serve(ServeArgs),
+    /// Print states near a track and the in-process answers to them, as f64 bit patterns
+    /// (hex), one line each: x y yaw speed steering accel. For checking a served policy.
+    Probe {
+        #[arg(long, default_value = "mlp")]
+        weights: String,
+        #[arg(long, default_value = "berlin_2018")]
+        track: String,
+        #[arg(long, default_value_t = 20)]
+        count: usize,
+    },
     /// Run a scenario with the policy alone (no guard) on the plant with its delays.
     Unguarded {
         /// A plant scenario file (TOML; its optional `[policy]` table picks the weights).
@@ -82,6 +97,47 @@ enum Command {
         #[arg(long)]
         compute: Option<f64>,
     },
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// Service name of this policy (1-32 of [A-Za-z0-9_-]).
+    #[arg(long)]
+    name: String,
+    /// A track file, a builtin track name, or generated:SEED[:R[:W]].
+    #[arg(long)]
+    track: String,
+    /// A weights file or a builtin name (mlp, mlp_smooth).
+    #[arg(long)]
+    weights: String,
+    /// The run's domain (the `<domain>` in every service name).
+    #[arg(long)]
+    domain: String,
+    /// How to wait for queries: busy (lowest latency, one core at 100%) or event.
+    #[arg(long, default_value = "busy")]
+    wake: Wake,
+    /// How often to check for SIGINT/SIGTERM and fault times while idle, ms.
+    #[arg(long, default_value_t = 10)]
+    poll_ms: u64,
+    /// Extra compute latency per answer: constant:S, uniform:MIN:MAX, gaussian:MEAN:STD[:P:SPIKE_S]
+    /// or trace:NAME_OR_PATH[:SCALE] (seconds).
+    #[arg(long)]
+    extra_latency: Option<String>,
+    /// Seed of the extra-latency draws.
+    #[arg(long, default_value_t = 0)]
+    latency_seed: u64,
+    /// Exit abruptly (status 70, no clean-up) T seconds after start.
+    #[arg(long, value_name = "T")]
+    crash_after: Option<f64>,
+    /// Stop answering (but stay alive) T seconds after start.
+    #[arg(long, value_name = "T")]
+    hang_after: Option<f64>,
+    /// Answer NaN T seconds after start.
+    #[arg(long, value_name = "T")]
+    nan_after: Option<f64>,
+    /// Answer out-of-range commands (3 rad, 100 m/s^2) T seconds after start (0: always).
+    #[arg(long, value_name = "T")]
+    out_of_range_after: Option<f64>,
 }
 
 fn main() -> Result<()> {
@@ -140,6 +196,12 @@ fn main() -> Result<()> {
             laps,
             dt,
         } => run_eval(&weights, &track, laps, dt),
+        Command::Serve(args) => run_serve(args),
+        Command::Probe {
+            weights,
+            track,
+            count,
+        } => run_probe(&weights, &track, count),
         Command::Unguarded {
             scenario,
             t_a,
@@ -302,6 +364,106 @@ fn run_unguarded(path: &Path, t_a: Option<f64>, compute: Option<f64>) -> Result<
     match r.failure {
         Some(e) => println!("FAILED at {:.2} s: {:?}", e.time_ns as f64 * 1e-9, e.kind),
         None => println!("no failure"),
+    }
+    Ok(())
+}
+
+fn run_serve(args: ServeArgs) -> Result<()> {
+    let file = load_weights(&args.weights)?;
+    let track = load_track(&args.track)?;
+    let policy = DrivingPolicy::try_new(file.mlp, track, file.policy)
+        .with_context(|| format!("weights {}", args.weights))?;
+    let extra_latency = args
+        .extra_latency
+        .as_deref()
+        .map(parse_latency)
+        .transpose()?;
+    let mut faults = FaultInjector::new(FaultConfig {
+        extra_latency,
+        latency_seed: args.latency_seed,
+        crash_after_s: args.crash_after,
+        hang_after_s: args.hang_after,
+        nan_after_s: args.nan_after,
+        out_of_range_after_s: args.out_of_range_after,
+    })?;
+    let domain = ipc_schema::Domain::new(&args.domain)?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::Relaxed))
+            .context("installing the SIGINT/SIGTERM handler")?;
+    }
+    let node = DomainNode::new(&domain, &format!("policy-{}", args.name))
+        .with_context(|| format!("joining domain {domain}"))?;
+    let server = node
+        .policy_server(&args.name, args.wake)
+        .with_context(|| format!("serving policy {}", args.name))?;
+    tracing::info!(service = server.service(), weights = %args.weights, track = %args.track, wake = %args.wake, faults = ?faults.config(), "serving");
+    // The line tests and scripts wait for.
+    {
+        use std::io::Write;
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "READY {}", server.service())?;
+        out.flush()?;
+    }
+    let start = std::time::Instant::now();
+    let exit = serve(
+        &server,
+        &policy,
+        &mut faults,
+        || start.elapsed().as_secs_f64(),
+        precise_sleep,
+        &stop,
+        std::time::Duration::from_millis(args.poll_ms.max(1)),
+    )?;
+    match exit {
+        ServeExit::Crash { answered } => {
+            tracing::warn!(answered, "injected crash");
+            // No destructors: the node is left behind as a dead node, as after a real crash.
+            std::process::exit(CRASH_EXIT_CODE);
+        }
+        ServeExit::Stopped { answered } => {
+            tracing::info!(answered, "stopped by signal");
+            drop(server);
+            drop(node);
+            if let Err(e) = remove_domain_if_unused(&domain) {
+                tracing::debug!(%e, "domain clean-up");
+            }
+            Ok(())
+        }
+    }
+}
+
+fn run_probe(weights_arg: &str, track_arg: &str, count: usize) -> Result<()> {
+    let file = load_weights(weights_arg)?;
+    let track = load_track(track_arg)?;
+    let policy = DrivingPolicy::try_new(file.mlp, track, file.policy)?;
+    let len = policy.track().length_m();
+    for i in 0..count {
+        // Spread along the lap, off the centre line by up to 1 m, turned by up to 0.09 rad,
+        // at 5-64 m/s: deterministic, so the same command always probes the same states.
+        let s = i as f64 * len / count.max(1) as f64;
+        let lateral = ((i * 7) % 11) as f64 * 0.2 - 1.0;
+        let heading = ((i * 3) % 7) as f64 * 0.03 - 0.09;
+        let speed = 5.0 + ((i * 13) % 60) as f64;
+        let (x, y, th) = policy.track().point_at(s);
+        let state = ipc_schema::VehicleState {
+            x_m: x - lateral * th.sin(),
+            y_m: y + lateral * th.cos(),
+            yaw_rad: th + heading,
+            speed_mps: speed,
+            ..Default::default()
+        };
+        let a = policy.act(&state);
+        println!(
+            "{:016x} {:016x} {:016x} {:016x} {:016x} {:016x}",
+            state.x_m.to_bits(),
+            state.y_m.to_bits(),
+            state.yaw_rad.to_bits(),
+            state.speed_mps.to_bits(),
+            a.steering_rad.to_bits(),
+            a.accel_mps2.to_bits()
+        );
     }
     Ok(())
 }

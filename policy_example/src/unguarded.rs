@@ -31,6 +31,11 @@ pub struct PolicyTable {
     /// Shortest time between two cycle starts, s.
     #[serde(default = "default_period")]
     pub control_period_s: f64,
+    /// Cornering limit of the speed profile, m/s^2 (default: the one stored with the weights).
+    /// The speed controller is not learned and the net's features do not depend on it, so a
+    /// vehicle with other tyres can be driven by the same net at its own friction limit.
+    #[serde(default)]
+    pub lateral_accel_limit_mps2: Option<f64>,
 }
 
 fn default_weights() -> String {
@@ -46,6 +51,7 @@ impl Default for PolicyTable {
         Self {
             weights: default_weights(),
             control_period_s: default_period(),
+            lateral_accel_limit_mps2: None,
         }
     }
 }
@@ -89,6 +95,9 @@ pub fn policy_for(sc: &Scenario, table: &PolicyTable) -> Result<DrivingPolicy, U
     })?;
     let mut cfg = file.policy;
     cfg.target_speed_mps = sc.target_speed_mps;
+    if let Some(a) = table.lateral_accel_limit_mps2 {
+        cfg.lateral_accel_limit_mps2 = Some(a);
+    }
     DrivingPolicy::try_new(file.mlp, track, cfg).map_err(|e| UnguardedError::Policy {
         field: "target_speed_mps".into(),
         message: e.to_string(),

@@ -1238,6 +1238,31 @@ mod tests {
     }
 
     #[test]
+    fn the_documented_toml_example_is_the_default() {
+        // The block in GuardConfig's docs must parse and equal the defaults (up to the rounded
+        // steering bound), so the documentation cannot drift from the code.
+        let src = include_str!("core.rs");
+        let start = src.find("/// ```toml\n").unwrap() + "/// ```toml\n".len();
+        let end = start + src[start..].find("/// ```\n").unwrap();
+        let text: String = src[start..end]
+            .lines()
+            .map(|l| l.trim_start().trim_start_matches("///").trim_start())
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let parsed = GuardConfig::from_toml_str(&text).unwrap();
+        let mut want = GuardConfig::default();
+        assert!((parsed.steering_max_rad - want.steering_max_rad).abs() < 1e-4);
+        want.steering_max_rad = parsed.steering_max_rad;
+        assert!(
+            (parsed.plausibility.max_abs_steering_rad - want.plausibility.max_abs_steering_rad)
+                .abs()
+                < 1e-4
+        );
+        want.plausibility.max_abs_steering_rad = parsed.plausibility.max_abs_steering_rad;
+        assert_eq!(parsed, want);
+    }
+
+    #[test]
     fn config_errors_name_the_field_or_line() {
         let e = GuardConfig::from_toml_str("dt_s = 0.04\nhorizn = 8\n").unwrap_err();
         let msg = e.to_string();

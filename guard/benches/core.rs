@@ -102,6 +102,12 @@ fn mlp_core(n: usize) -> (GuardCore, Drive) {
         horizon: n,
         delay: "influence".into(),
         t_a_s: 0.02,
+        // Generous deadlines: the bench measures the cost of full Plan-B cycles, and on a
+        // shared machine a preempted cycle would otherwise fall back (and be cheaper).
+        query_deadline_s: 0.5,
+        cycle_deadline_s: 1.0,
+        stale_state_s: 1.0,
+        buffer_history_s: 3.0,
         ..GuardConfig::default()
     };
     let core = GuardCore::new(cfg, Box::new(MlpPolicy::new("mlp", driving)), None).unwrap();

@@ -1,9 +1,14 @@
 //! Simulation speed of the dynamic model at 1 kHz, in simulated seconds per wall second.
 //!
-//! Each iteration simulates one second (1000 RK4 substeps) of a race car lapping a circle
+//! Each iteration simulates one second (1000 RK4 substeps) of a car lapping a 40 m circle
 //! under a fresh command every 10 ms (as a 100 Hz guard would send), with the `t_a` queue in
-//! use. Criterion's throughput is set to one element per simulated millisecond, so the
-//! reported `elem/s` divided by 1000 is simulated seconds per wall second.
+//! use. Criterion's throughput is one element per simulated millisecond, so the reported
+//! `elem/s` divided by 1000 is simulated seconds per second.
+//!
+//! Two clocks: `plant_sim_speed` is wall time; `plant_sim_speed_cpu` is the benchmark thread's
+//! own CPU time (`CLOCK_THREAD_CPUTIME_ID`), which is what one core delivers even when the
+//! machine is shared with other work (wall time then also counts time the thread waited for a
+//! core).
 //!
 //! Also `Track::project` on the largest bundled track (`plant_track/project_berlin_2018`,
 //! throughput in projections per second).
@@ -12,6 +17,7 @@
 
 use std::hint::black_box;
 
+use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use plant::sim::{InitialState, Plant, PlantConfig};
 use plant::track::Track;
@@ -31,8 +37,8 @@ fn one_simulated_second(plant: &mut Plant, track: &Track) {
     }
 }
 
-fn bench(c: &mut Criterion) {
-    let mut g = c.benchmark_group("plant_sim_speed");
+fn sim_speed<M: Measurement>(c: &mut Criterion<M>, group: &str) {
+    let mut g = c.benchmark_group(group);
     g.throughput(Throughput::Elements(1000));
     for (name, vehicle) in [
         ("race_car_dynamic_1khz", VehicleParams::race_car()),
@@ -62,6 +68,14 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
+fn wall(c: &mut Criterion) {
+    sim_speed(c, "plant_sim_speed");
+}
+
+fn cpu(c: &mut Criterion<ThreadCpuTime>) {
+    sim_speed(c, "plant_sim_speed_cpu");
+}
+
 /// `Track::project` on the largest bundled track, at points scattered around the centre line
 /// (policies call it once per query).
 fn projection(c: &mut Criterion) {
@@ -86,5 +100,94 @@ fn projection(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench, projection);
-criterion_main!(benches);
+/// CPU time of the calling thread, in nanoseconds.
+pub struct ThreadCpuTime;
+
+#[repr(C)]
+struct Timespec {
+    tv_sec: i64,
+    tv_nsec: i64,
+}
+
+extern "C" {
+    // From the C library std already links; declared here to avoid a `libc` dependency for
+    // one call in a benchmark.
+    fn clock_gettime(clock_id: i32, tp: *mut Timespec) -> i32;
+}
+
+/// Linux `CLOCK_THREAD_CPUTIME_ID`.
+const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+
+fn thread_cpu_ns() -> u64 {
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec of the C layout on 64-bit Linux.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+impl Measurement for ThreadCpuTime {
+    type Intermediate = u64;
+    type Value = u64;
+
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: u64) -> u64 {
+        thread_cpu_ns().saturating_sub(start)
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        &CpuNsFormatter
+    }
+}
+
+struct CpuNsFormatter;
+
+impl ValueFormatter for CpuNsFormatter {
+    fn scale_values(&self, typical_ns: f64, values: &mut [f64]) -> &'static str {
+        let (div, unit) = if typical_ns < 1e3 {
+            (1.0, "ns (cpu)")
+        } else if typical_ns < 1e6 {
+            (1e3, "µs (cpu)")
+        } else {
+            (1e6, "ms (cpu)")
+        };
+        values.iter_mut().for_each(|v| *v /= div);
+        unit
+    }
+
+    fn scale_throughputs(&self, _typical: f64, t: &Throughput, values: &mut [f64]) -> &'static str {
+        let per = match *t {
+            Throughput::Elements(n)
+            | Throughput::Bytes(n)
+            | Throughput::BytesDecimal(n)
+            | Throughput::Bits(n) => n as f64,
+        };
+        values.iter_mut().for_each(|v| *v = per * 1e9 / *v / 1e6);
+        "Melem/s (cpu)"
+    }
+
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
+criterion_group!(wall_benches, wall, projection);
+criterion_group! {
+    name = cpu_benches;
+    config = Criterion::default().with_measurement(ThreadCpuTime);
+    targets = cpu
+}
+criterion_main!(wall_benches, cpu_benches);

@@ -615,6 +615,21 @@ impl GuardCore {
         &self.cfg.delay
     }
 
+    /// A snapshot for the control plane's `GetStatus`.
+    pub fn status(&self) -> ipc_schema::GuardStatus {
+        ipc_schema::GuardStatus {
+            active_policy: self.primary.name().to_string(),
+            backup_policy: self.backup_name().map(str::to_string),
+            mode: self.mode(),
+            cycles: self.counters.cycles,
+            fallback_count: u64::from(self.watchdog.counters().fallbacks),
+            late_plans: self.shared.buffer().late_plans(),
+            clamped_commands: self.counters.plan_clamps + self.shared.stats().clamped,
+            tc_estimate_s: self.tc_bound_s(),
+            estimator: self.cfg.delay.clone(),
+        }
+    }
+
     /// Replaces the primary policy (call between cycles: after a `commit`, before the next
     /// `plan`). Returns the old one. The watchdog keeps its state: a guard in fallback still
     /// needs `K` healthy cycles of the new primary. Check a candidate first with
@@ -1635,6 +1650,12 @@ mod tests {
         assert_eq!(old.name(), "a");
         let r = core.cycle(&s, &clock);
         assert_eq!(r.telemetry.active_policy_name(), "b");
+        let st = core.status();
+        assert_eq!(st.active_policy, "b");
+        assert_eq!(st.cycles, 2);
+        assert_eq!(st.mode, GuardMode::Primary);
+        assert_eq!(st.estimator, "constant:0.01");
+        assert!((st.tc_estimate_s - 0.01).abs() < 1e-12);
         core.set_qp_weights(3.0, 0.1).unwrap();
         assert!(core.set_qp_weights(-1.0, 0.1).is_err());
         assert_eq!(core.config().q_ac, 3.0);

@@ -209,9 +209,11 @@ pub fn parse_latency(spec: &str) -> Result<DelayModel, FaultError> {
                 random_start: false,
             }
         }
-        other => return Err(err(format!(
+        other => {
+            return Err(err(format!(
             "{spec:?}: unknown distribution {other:?} (use constant, uniform, gaussian or trace)"
-        ))),
+        )))
+        }
     };
     model.validate()?;
     Ok(model)

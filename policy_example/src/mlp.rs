@@ -2,7 +2,7 @@
 //! scenario"): a feed-forward net with hidden layers `(4, 16, 4)`, inputs
 //! `[dx, dy, dtheta]`, one output, the steering angle.
 //!
-//! The layers are `tanh`; the output is `tanh` as well, so the net returns a steering command
+//! The layers are `tanh` ([`tanh`]); the output is `tanh` as well, so the net returns a steering command
 //! normalised to `(-1, 1)` that the policy multiplies by its steering limit (a bounded output
 //! cannot ask for more than the actuator can do, and keeps the gradient finite at the limit).
 //! The inputs are multiplied by a fixed per-feature scale first (stored with the weights) so
@@ -78,10 +78,10 @@ impl Mlp {
     #[inline]
     pub(crate) fn trace(&self, features: &Features) -> Trace {
         let x = features.component_mul(&self.input_scale);
-        let h1 = (self.w1 * x + self.b1).map(f64::tanh);
-        let h2 = (self.w2 * h1 + self.b2).map(f64::tanh);
-        let h3 = (self.w3 * h2 + self.b3).map(f64::tanh);
-        let out = ((self.w4 * h3)[0] + self.b4).tanh();
+        let h1 = (self.w1 * x + self.b1).map(tanh);
+        let h2 = (self.w2 * h1 + self.b2).map(tanh);
+        let h3 = (self.w3 * h2 + self.b3).map(tanh);
+        let out = tanh((self.w4 * h3)[0] + self.b4);
         Trace { x, h1, h2, h3, out }
     }
 
@@ -153,6 +153,15 @@ impl Mlp {
         outer_into(&d3, &t.h2, &mut add);
         outer_into(&SVector::<f64, 1>::new(d4), &t.h3, &mut add);
     }
+}
+
+/// `tanh(z) = 1 - 2 / (exp(2z) + 1)`: the activation, written through `exp`, which is about
+/// twice as fast as the C library's `tanh` and the bulk of an inference is the 25 activations.
+/// It agrees with `f64::tanh` to a few 1e-16 absolute (the cancellation near 0 costs relative
+/// precision, not absolute), saturates to exactly +-1 and never returns NaN for finite input.
+#[inline]
+pub fn tanh(z: f64) -> f64 {
+    1.0 - 2.0 / ((2.0 * z).exp() + 1.0)
 }
 
 fn push_layer<const R: usize, const C: usize>(
@@ -230,6 +239,18 @@ mod tests {
         let m = sample_mlp(7);
         let p = m.parameters();
         assert_eq!(Mlp::from_parameters(m.input_scale(), &p), m);
+    }
+
+    #[test]
+    fn activation_is_tanh() {
+        for i in -4000..=4000 {
+            let z = i as f64 * 0.005;
+            assert!((tanh(z) - z.tanh()).abs() <= 4e-16, "{z}");
+        }
+        assert_eq!(tanh(0.0), 0.0);
+        assert_eq!(tanh(800.0), 1.0);
+        assert_eq!(tanh(-800.0), -1.0);
+        assert!(tanh(f64::NAN).is_nan());
     }
 
     #[test]

@@ -47,7 +47,10 @@ fn the_scenario_is_the_papers_setting() {
     assert!((0.015..=0.025).contains(&s.scenario.t_a_s), "t_a ~ 20 ms");
     let tc = row(Mode::Unguarded).mean_compute_s;
     assert!((0.02..=0.04).contains(&tc), "mean t_c {tc}");
-    assert!(s.scenario.laps.is_some_and(|l| l >= 3), "at least 3 laps asked");
+    assert!(
+        s.scenario.laps.is_some_and(|l| l >= 3),
+        "at least 3 laps asked"
+    );
     // The ideal run is the policy's training conditions, and it drives the whole scenario.
     let ideal = row(Mode::Ideal);
     assert!(ideal.success, "ideal must complete:\n{}", table());
@@ -117,4 +120,22 @@ fn guarded_modes_record_their_delay_estimates() {
     let est = g.mean_tc_estimate_s.unwrap();
     assert!(est < setup().constant_bound_s && est > g.mean_compute_s);
     assert!(g.tc_coverage.unwrap() > 0.9, "coverage {:?}", g.tc_coverage);
+}
+
+#[test]
+fn with_the_authors_gazebo_trace_too_the_guard_brings_it_round() {
+    // The one run with computation times from a real trace (40-71 ms, mean 44 ms).
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios/closed_track_gazebo_trace.toml");
+    let s = SimSetup::load(&path).expect("trace scenario loads");
+    let (r, _) = run_modes(&s, &[Mode::Unguarded, Mode::Influence], Keep::default()).unwrap();
+    let u = r.mode(Mode::Unguarded).unwrap();
+    assert!(u.first_failure.is_some_and(|f| f.lap == 1), "{}", r.table());
+    let g = r.mode(Mode::Influence).unwrap();
+    assert!(g.success && g.laps >= 3, "{}", r.table());
+    assert!(
+        g.mean_compute_s > 0.04,
+        "the trace's times: {}",
+        g.mean_compute_s
+    );
 }

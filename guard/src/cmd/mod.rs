@@ -8,6 +8,7 @@ pub mod estimate;
 pub mod replay;
 pub mod run;
 pub mod sim;
+pub mod sweep;
 pub mod synth;
 
 use clap::{Parser, Subcommand};
@@ -32,6 +33,8 @@ pub enum Command {
     Synth(synth::Args),
     /// Simulate a scenario in-process per mode (ideal, unguarded, guard variants): table, CSV, plots.
     Sim(sim::Args),
+    /// Robustness sweep over a grid of scenario variations: success rate per mode and group.
+    Sweep(sweep::Args),
 }
 
 impl Command {
@@ -42,6 +45,7 @@ impl Command {
             Command::Estimate(a) => estimate::run(a),
             Command::Synth(a) => synth::run(a),
             Command::Sim(a) => sim::run(a),
+            Command::Sweep(a) => sweep::run(a),
         }
     }
 }

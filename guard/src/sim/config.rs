@@ -203,6 +203,8 @@ pub enum SimError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("{}: {reason}", path.display())]
+    Grid { path: PathBuf, reason: String },
     #[error("plot {what}: {reason}")]
     Plot { what: String, reason: String },
 }

@@ -229,17 +229,14 @@ fn compute_time(path: &Path, runs: &[ModeRun]) -> Result<(), String> {
         .iter()
         .filter_map(|r| r.cycles.last().map(|c| c.time_s))
         .fold(1.0, f64::max);
-    let y_max = guarded
+    // Scale to the measured times: a far larger constant bound (the paper's 0.2 s) is drawn
+    // at the top edge and labelled with its value instead of squashing everything else.
+    let measured_max = guarded
         .iter()
-        .flat_map(|r| {
-            r.cycles
-                .iter()
-                .flat_map(|c| [c.tc_measured_s, c.tc_estimate_s])
-        })
+        .flat_map(|r| r.cycles.iter().map(|c| c.tc_measured_s))
         .filter(|v| v.is_finite())
-        .fold(0.01, f64::max)
-        * 1e3
-        * 1.1;
+        .fold(0.01, f64::max);
+    let y_max = measured_max * 1e3 * 1.6;
     let root = BitMapBackend::new(path, (1400, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
     let mut chart = ChartBuilder::on(&root)
@@ -279,15 +276,29 @@ fn compute_time(path: &Path, runs: &[ModeRun]) -> Result<(), String> {
             .cycles
             .iter()
             .filter(|c| c.tc_estimate_s.is_finite())
-            .map(|c| (c.time_s, c.tc_estimate_s * 1e3))
+            .map(|c| (c.time_s, (c.tc_estimate_s * 1e3).min(y_max)))
             .collect();
         if pts.is_empty() {
             continue;
         }
+        let peak_ms = r
+            .cycles
+            .iter()
+            .map(|c| c.tc_estimate_s * 1e3)
+            .filter(|v| v.is_finite())
+            .fold(0.0, f64::max);
+        let name = if peak_ms > y_max {
+            format!(
+                "{} bound (up to {:.0} ms, clipped)",
+                r.summary.mode, peak_ms
+            )
+        } else {
+            format!("{} bound", r.summary.mode)
+        };
         chart
             .draw_series(LineSeries::new(pts, c.stroke_width(2)))
             .map_err(e)?
-            .label(format!("{} bound", r.summary.mode))
+            .label(name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
     }
     chart

@@ -1,0 +1,199 @@
+//! The simulation harness's configuration, errors and sweep machinery (`guard::sim`).
+
+use std::path::{Path, PathBuf};
+
+use guard::sim::sweep::{label, merge, run_sweep, Grid};
+use guard::sim::{Mode, SimError, SimSetup};
+use plant::scenario::Scenario;
+
+fn scenario_path() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios/closed_track.toml")
+}
+
+fn headline_text() -> String {
+    std::fs::read_to_string(scenario_path()).unwrap()
+}
+
+/// The headline scenario with `edit` applied to its text, resolved.
+fn setup_with(edit: impl Fn(String) -> String) -> Result<SimSetup, SimError> {
+    let mut sc = Scenario::from_toml_str(&edit(headline_text()))?;
+    let dir = scenario_path().parent().map(Path::to_path_buf).unwrap();
+    if let Some(m) = &mut sc.compute_delay {
+        m.resolve_relative_to(&dir);
+    }
+    sc.base_dir = Some(dir);
+    SimSetup::from_scenario(sc)
+}
+
+#[test]
+fn guard_defaults_come_from_the_scenario() {
+    let s = setup_with(|t| t).unwrap();
+    assert_eq!(s.guard.t_a_s, s.scenario.t_a_s);
+    assert_eq!(s.guard.model.k_delta_per_s, s.vehicle.k_delta_per_s);
+    assert_eq!(s.guard.model.wheelbase_m, s.vehicle.wheelbase_m());
+    assert_eq!(s.guard.steering_max_rad, s.vehicle.steering_max_rad);
+    assert_eq!(
+        s.guard.steering_rate_max_radps,
+        s.vehicle.steering_rate_max_radps
+    );
+    assert_eq!(s.guard.accel_min_mps2, -s.vehicle.brake_max_mps2);
+    // Set in the file.
+    assert_eq!(s.guard.horizon, 20);
+    assert_eq!(s.guard.friction_mu, 3.0);
+    assert_eq!(s.constant_bound_s, 0.2);
+    // Each guarded mode gets its own delay spec.
+    assert_eq!(s.guard_config(Mode::Influence).unwrap().delay, "influence");
+    assert_eq!(s.guard_config(Mode::NoShift).unwrap().delay, "none");
+    assert!(s.guard_config(Mode::Unguarded).is_err());
+}
+
+#[test]
+fn the_constant_bound_defaults_to_the_delay_models_worst_case() {
+    let s = setup_with(|t| t.replace("constant_bound_s = 0.2\n", "")).unwrap();
+    assert_eq!(s.constant_bound_s, 0.04, "uniform 20-40 ms");
+    let s = setup_with(|t| {
+        t.replace("constant_bound_s = 0.2\n", "").replace(
+            "kind = \"uniform\"\nmin_s = 0.02\nmax_s = 0.04",
+            "kind = \"trace\"\npath = \"../data/compute-times/gazebo_mpc_times.txt\"",
+        )
+    })
+    .unwrap();
+    let max = plant::compute_delay::parse_trace(
+        &std::fs::read_to_string(
+            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("data/compute-times/gazebo_mpc_times.txt"),
+        )
+        .unwrap(),
+        None,
+    )
+    .unwrap()
+    .into_iter()
+    .fold(0.0, f64::max);
+    assert_eq!(s.constant_bound_s, max);
+}
+
+#[test]
+fn config_errors_name_the_field() {
+    let e = setup_with(|t| t.replace("q_ac = 5.0", "q_ack = 5.0")).unwrap_err();
+    assert!(e.to_string().contains("q_ack"), "{e}");
+    let e = setup_with(|t| t.replace("q_ac = 5.0", "q_ac = -5.0")).unwrap_err();
+    assert!(e.to_string().contains("q_ac"), "{e}");
+    let e = setup_with(|t| {
+        t.replace(
+            "precompensator_period_s = 0.001",
+            "precompensator_period = 0.001",
+        )
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("precompensator_period"), "{e}");
+    let e = setup_with(|t| {
+        t.replace(
+            "precompensator_period_s = 0.001",
+            "precompensator_period_s = 0.0",
+        )
+    })
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("guard.sim.precompensator_period_s"),
+        "{e}"
+    );
+    let e = setup_with(|t| t.replace("[guard.sim]", "[guard.sim]\ninfluence = \"nonsense\""))
+        .unwrap_err();
+    assert!(e.to_string().contains("nonsense"), "{e}");
+}
+
+#[test]
+fn modes_parse_with_clear_errors() {
+    assert_eq!(
+        Mode::parse_list("ideal, influence,ideal").unwrap(),
+        vec![Mode::Ideal, Mode::Influence]
+    );
+    let e = Mode::parse_list("ideal,guarded").unwrap_err().to_string();
+    assert!(e.contains("guarded") && e.contains("calibrated"), "{e}");
+    assert!(Mode::parse_list(" , ").is_err());
+}
+
+#[test]
+fn sweep_cells_merge_tables_and_replace_tagged_ones() {
+    let mut base: toml::Table = toml::from_str(
+        "a = 1\n[vehicle]\npreset = \"race_car\"\nmu = 1.6\n[compute_delay]\nkind = \"uniform\"\nmin_s = 0.0\nmax_s = 0.1\n",
+    )
+    .unwrap();
+    let over: toml::Table = toml::from_str(
+        "vehicle.mu = 1.4\ncompute_delay = { kind = \"constant\", seconds = 0.03 }\n",
+    )
+    .unwrap();
+    merge(&mut base, &over);
+    assert_eq!(base["vehicle"]["preset"].as_str(), Some("race_car"));
+    assert_eq!(base["vehicle"]["mu"].as_float(), Some(1.4));
+    let cd = base["compute_delay"].as_table().unwrap();
+    assert_eq!(cd.len(), 2, "the old kind's fields are gone: {cd:?}");
+    assert_eq!(
+        label(&over),
+        "compute_delay.kind=constant, compute_delay.seconds=0.03, vehicle.mu=1.4"
+    );
+}
+
+fn write_grid(name: &str, text: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("delayguard-sweep-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("grid.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn a_small_sweep_counts_successes_per_mode_and_group() {
+    let base = scenario_path();
+    let grid = write_grid(
+        "small",
+        &format!(
+            "base = {:?}\nmodes = [\"unguarded\", \"influence\"]\nseeds = [5]\nset = {{ laps = 1 }}\n\
+             [[group]]\nname = \"t_a\"\ncells = [ {{ t_a_s = 0.02 }} ]\n",
+            base.display().to_string()
+        ),
+    );
+    let g = Grid::load(&grid).unwrap();
+    assert_eq!(g.runs(), 2);
+    let calls = std::sync::atomic::AtomicUsize::new(0);
+    let r = run_sweep(&g, &|| {
+        calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    })
+    .unwrap();
+    assert_eq!(calls.into_inner(), 2);
+    assert_eq!(r.total_runs(), 1);
+    assert_eq!(
+        r.total_successes(Mode::Influence),
+        1,
+        "{}",
+        r.summary_markdown()
+    );
+    assert_eq!(
+        r.total_successes(Mode::Unguarded),
+        0,
+        "{}",
+        r.summary_markdown()
+    );
+    let md = r.summary_markdown();
+    assert!(md.contains("| t_a | 1 | 0 (0%) | 1 (100%) |"), "{md}");
+    assert!(serde_json::to_string(&r).is_ok());
+}
+
+#[test]
+fn a_bad_sweep_cell_is_named() {
+    let base = scenario_path();
+    let grid = write_grid(
+        "bad",
+        &format!(
+            "base = {:?}\n[[group]]\nname = \"speed\"\ncells = [ {{ target_speed = 30.0 }} ]\n",
+            base.display().to_string()
+        ),
+    );
+    let e = Grid::load(&grid).unwrap_err().to_string();
+    assert!(e.contains("speed") && e.contains("target_speed"), "{e}");
+    let grid = write_grid(
+        "nogroup",
+        &format!("base = {:?}\n", base.display().to_string()),
+    );
+    assert!(Grid::load(&grid).is_err());
+}

@@ -156,6 +156,7 @@ fn bench_cycle(c: &mut Criterion) {
 
 struct Percentiles {
     median_us: f64,
+    p90_us: f64,
     p99_us: f64,
     max_us: f64,
 }
@@ -168,6 +169,7 @@ fn percentiles(mut samples_ns: Vec<u64>) -> Percentiles {
     };
     Percentiles {
         median_us: at(0.5),
+        p90_us: at(0.9),
         p99_us: at(0.99),
         max_us: *samples_ns.last().unwrap() as f64 * 1e-3,
     }
@@ -200,8 +202,9 @@ fn report_percentiles() {
         let p = percentiles(samples);
         iters.sort_unstable();
         println!(
-            "  qp/solve_n{n}:  median {:7.1} us  p99 {:7.1} us  max {:8.1} us  (iterations median {}, heap allocations per solve {:.3})",
+            "  qp/solve_n{n}:  median {:7.1} us  p90 {:7.1} us  p99 {:7.1} us  max {:8.1} us  (iterations median {}, heap allocations per solve {:.3})",
             p.median_us,
+            p.p90_us,
             p.p99_us,
             p.max_us,
             iters[iters.len() / 2],
@@ -230,8 +233,9 @@ fn report_percentiles() {
         }
         let p = percentiles(samples);
         println!(
-            "  cycle/mlp_n{n}: median {:7.1} us  p99 {:7.1} us  max {:8.1} us  (heap allocations per cycle {:.3}, fallbacks {fallbacks}, mode {:?})",
+            "  cycle/mlp_n{n}: median {:7.1} us  p90 {:7.1} us  p99 {:7.1} us  max {:8.1} us  (heap allocations per cycle {:.3}, fallbacks {fallbacks}, mode {:?})",
             p.median_us,
+            p.p90_us,
             p.p99_us,
             p.max_us,
             allocs as f64 / SAMPLES as f64,

@@ -30,7 +30,8 @@
 //! the bounds are `4N` rows of a nonnegative cone. This is the same problem as the dense
 //! `min_u Q_ac |G u + g u_0 - û|^2 + R_ac |u|^2` (the tests check the solution against that
 //! closed form), but its KKT system is banded instead of having a dense `N x N` block, which
-//! makes each interior-point iteration cheaper (about a quarter faster at `N = 20`).
+//! makes each interior-point iteration cheaper (76 against 90 us median at `N = 20` in one
+//! side-by-side comparison, see BENCHMARKS.md).
 //!
 //! # Solver reuse
 //!

@@ -99,9 +99,10 @@ pub struct RunSection {
     /// pre-compensator play out the buffer and brake for up to this long (or until the car
     /// stands) before exiting, seconds (0: exit at once; the plant's own timeout stops it).
     pub brake_on_exit_s: f64,
-    /// How fast the guard's clock may follow a plant whose time runs slower than the wall
-    /// clock, seconds per second (see `guard::live::plant_clock`).
-    pub clock_slew: f64,
+    /// The guard's clock takes the plant's time from the least-delayed state of this window,
+    /// seconds (see `guard::live::plant_clock`): longer is steadier, shorter follows a plant
+    /// that runs slower than real time more closely.
+    pub clock_window_s: f64,
 }
 
 impl Default for RunSection {
@@ -110,7 +111,7 @@ impl Default for RunSection {
             duration_s: 0.0,
             wait_for_plant_s: 10.0,
             brake_on_exit_s: 3.0,
-            clock_slew: 0.02,
+            clock_window_s: 2.0,
         }
     }
 }
@@ -262,7 +263,6 @@ impl RunConfig {
             ("run.duration_s", self.run.duration_s),
             ("run.wait_for_plant_s", self.run.wait_for_plant_s),
             ("run.brake_on_exit_s", self.run.brake_on_exit_s),
-            ("run.clock_slew", self.run.clock_slew),
         ];
         for (f, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -276,12 +276,9 @@ impl RunConfig {
                 "must be shorter than the tick period",
             ));
         }
-        if self.run.clock_slew >= 0.5 {
-            return Err(field_err(
-                "run.clock_slew",
-                self.run.clock_slew,
-                "must be < 0.5 (a plant at half speed is not a clock)",
-            ));
+        let w = self.run.clock_window_s;
+        if !(w.is_finite() && (0.1..=60.0).contains(&w)) {
+            return Err(field_err("run.clock_window_s", w, "must be 0.1..=60"));
         }
         if let Some(p) = &self.recorder.path {
             if p.as_os_str().is_empty() {
@@ -364,7 +361,8 @@ mod tests {
             ("[precompensator]\nrate_hz = 10", "precompensator.rate_hz"),
             ("[precompensator]\nspin_us = 5000", "precompensator.spin_us"),
             ("[run]\nduration_s = -1", "run.duration_s"),
-            ("[run]\nclock_slew = nan", "run.clock_slew"),
+            ("[run]\nclock_window_s = nan", "run.clock_window_s"),
+            ("[run]\nclock_window_s = 0", "run.clock_window_s"),
             ("[recorder]\npath = \"\"", "recorder.path"),
             ("[guard]\ndt_s = -0.04", "guard.dt_s"),
             ("[guard]\nhorizon = 0", "guard.horizon"),

@@ -7,13 +7,15 @@
 //! - [`control`], what each control request does (swap with a health check, status, parameters);
 //! - [`plant_clock`], the guard's clock on the plant's timebase;
 //! - [`service`], start-up, the planning loop, telemetry, the flight record, the exit braking;
-//! - [`ports`], where iceoryx2 ports live (they cannot cross threads).
+//! - `ports`, where iceoryx2 ports live (they cannot cross threads); [`release_domain`].
 
 pub mod command_sink;
 pub mod control;
 pub mod plant_clock;
 pub mod policy_client;
 pub(crate) mod ports;
+
+pub use ports::release_domain;
 pub mod service;
 
 pub use command_sink::IpcCommandSink;

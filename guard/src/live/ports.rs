@@ -27,8 +27,8 @@ pub(crate) fn next_key() -> u64 {
 #[derive(Default)]
 struct ThreadPorts {
     // Declared before `nodes`: fields drop in order, and ports go before their node.
-    policy_clients: HashMap<u64, PolicyClient>,
-    command_publishers: HashMap<u64, CommandPublisher>,
+    policy_clients: HashMap<u64, (Domain, PolicyClient)>,
+    command_publishers: HashMap<u64, (Domain, CommandPublisher)>,
     nodes: Vec<(Domain, DomainNode)>,
 }
 
@@ -72,14 +72,19 @@ pub(crate) fn open_policy_client(
     PORTS.with(|p| {
         let mut p = p.borrow_mut();
         let client = p.node(domain)?.policy_client(policy, wake)?;
-        p.policy_clients.insert(key, client);
+        p.policy_clients.insert(key, (domain.clone(), client));
         Ok(())
     })
 }
 
 /// Runs `f` on this thread's policy client under `key`; `None` if there is none.
 pub(crate) fn with_policy_client<R>(key: u64, f: impl FnOnce(&mut PolicyClient) -> R) -> Option<R> {
-    PORTS.with(|p| p.borrow_mut().policy_clients.get_mut(&key).map(f))
+    PORTS.with(|p| {
+        p.borrow_mut()
+            .policy_clients
+            .get_mut(&key)
+            .map(|(_, c)| f(c))
+    })
 }
 
 pub(crate) fn close_policy_client(key: u64) {
@@ -96,7 +101,8 @@ pub(crate) fn open_command_publisher(key: u64, domain: &Domain) -> Result<(), Tr
     PORTS.with(|p| {
         let mut p = p.borrow_mut();
         let publisher = p.node(domain)?.command_publisher()?;
-        p.command_publishers.insert(key, publisher);
+        p.command_publishers
+            .insert(key, (domain.clone(), publisher));
         Ok(())
     })
 }
@@ -105,13 +111,27 @@ pub(crate) fn with_command_publisher<R>(
     key: u64,
     f: impl FnOnce(&CommandPublisher) -> R,
 ) -> Option<R> {
-    PORTS.with(|p| p.borrow().command_publishers.get(&key).map(f))
+    PORTS.with(|p| p.borrow().command_publishers.get(&key).map(|(_, c)| f(c)))
 }
 
 pub(crate) fn close_command_publisher(key: u64) {
     let _ = PORTS.try_with(|p| {
         if let Ok(mut p) = p.try_borrow_mut() {
             p.command_publishers.remove(&key);
+        }
+    });
+}
+
+/// Drops every port and the node this thread keeps for `domain`. Adapters whose port is gone
+/// report a dead policy or a refused send from then on. Call it when done with a domain: the
+/// main thread's thread-locals are not dropped at process exit, so without this its node
+/// would outlive the run (and keep the domain's files from being removed).
+pub fn release_domain(domain: &Domain) {
+    let _ = PORTS.try_with(|p| {
+        if let Ok(mut p) = p.try_borrow_mut() {
+            p.policy_clients.retain(|_, (d, _)| d != domain);
+            p.command_publishers.retain(|_, (d, _)| d != domain);
+            p.nodes.retain(|(d, _)| d != domain);
         }
     });
 }

@@ -172,7 +172,7 @@ impl LiveGuard {
             None => None,
         };
         let core = GuardCore::new(cfg.guard.clone(), Box::new(primary), backup)?;
-        let clock = PlantClock::new(MonotonicClock::new(), cfg.run.clock_slew);
+        let clock = PlantClock::new(MonotonicClock::new(), cfg.run.clock_window_s);
 
         // The first state sets the clock.
         let service = domain.services().plant_state();
@@ -474,6 +474,8 @@ impl Drop for LiveGuard {
         if let Some(pre) = self.pre.take() {
             pre.stop();
         }
+        // The ports in this struct hold their node until they drop right after this.
+        ports::release_domain(&self.domain);
     }
 }
 

@@ -1678,7 +1678,12 @@ mod tests {
     }
 
     proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig { cases: 24, ..Default::default() })]
+        // Fixed seed: the same cases on every run (and in CI).
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: 24,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0xc07e),
+            ..Default::default()
+        })]
         /// Whatever the policy does and however long cycles take: every forwarded command is
         /// finite and within the envelope, commands never go back in time (the past is never
         /// overwritten), a faulty cycle never executes the primary, and the primary comes back

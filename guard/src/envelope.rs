@@ -295,6 +295,11 @@ mod tests {
     }
 
     proptest! {
+        // Fixed seed: the same cases on every run (and in CI).
+        #![proptest_config(ProptestConfig {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0xe17e),
+            ..ProptestConfig::default()
+        })]
         #[test]
         fn every_output_is_within_all_bounds(
             seq in proptest::collection::vec(

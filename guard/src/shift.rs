@@ -253,7 +253,12 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+        // Fixed seed: the same cases on every run (and in CI).
+        #![proptest_config(ProptestConfig {
+            cases: 64,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x5_41f7),
+            ..ProptestConfig::default()
+        })]
         #[test]
         fn agrees_with_direct_integration_on_random_plans(
             v in 0.0f64..60.0,

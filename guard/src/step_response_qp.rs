@@ -726,7 +726,12 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+        // Fixed seed: the same cases on every run (and in CI).
+        #![proptest_config(ProptestConfig {
+            cases: 96,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x0e95),
+            ..ProptestConfig::default()
+        })]
         #[test]
         fn bounds_always_hold(
             n in 1usize..24,

@@ -95,9 +95,9 @@ pub struct RunSection {
     pub duration_s: f64,
     /// How long to wait for the plant's first state at start-up, seconds.
     pub wait_for_plant_s: f64,
-    /// On SIGINT/SIGTERM or at the end of `duration_s`: stop planning and let the
-    /// pre-compensator play out the buffer and brake for up to this long (or until the car
-    /// stands) before exiting, seconds (0: exit at once; the plant's own timeout stops it).
+    /// On SIGINT/SIGTERM or at the end of `duration_s`: keep planning with the policy's
+    /// steering but brake at `guard.mrm_decel_mps2`, for up to this long or until the car
+    /// stands, before exiting, seconds (0: exit at once; the plant's own timeout stops it).
     pub brake_on_exit_s: f64,
     /// The guard's clock takes the plant's time from the least-delayed state of this window,
     /// seconds (see `guard::live::plant_clock`): longer is steadier, shorter follows a plant
@@ -110,7 +110,7 @@ impl Default for RunSection {
         Self {
             duration_s: 0.0,
             wait_for_plant_s: 10.0,
-            brake_on_exit_s: 3.0,
+            brake_on_exit_s: 10.0,
             clock_window_s: 2.0,
         }
     }

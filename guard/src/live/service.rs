@@ -14,8 +14,11 @@
 //! wait for the plant's first state (it sets the clock), wait for the primary to pass a health
 //! probe (or time out: the watchdog then holds the minimum-risk manoeuvre until it answers),
 //! start the pre-compensator, then plan. At the end (a stop request or the configured
-//! duration) the guard stops planning and lets the pre-compensator play out the buffer and
-//! brake (`run.brake_on_exit_s`, or until the car stands), then stops it.
+//! duration) the guard brings the car to a controlled stop: it keeps planning with the
+//! policies' steering but brakes at `guard.mrm_decel_mps2` instead of their acceleration, until
+//! the car stands or `run.brake_on_exit_s` has passed (control requests other than `GetStatus`
+//! are refused meanwhile); then it stops the pre-compensator (the plant's own timeout brakes
+//! whatever is left).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -301,25 +304,53 @@ impl LiveGuard {
         let mut tc = Vec::with_capacity(4096);
         let mut overruns = 0u64;
         let mut requests = 0u64;
+        let brake_limit = Duration::from_secs_f64(self.cfg.run.brake_on_exit_s);
+        let mut stopping: Option<(StopReason, Instant)> = None;
         let reason = loop {
-            if stop.load(Ordering::Acquire) {
-                break StopReason::Requested;
-            }
-            if duration_ns > 0 && started.elapsed().as_nanos() as u64 >= duration_ns {
-                break StopReason::Duration;
+            match stopping {
+                None => {
+                    let why = if stop.load(Ordering::Acquire) {
+                        Some(StopReason::Requested)
+                    } else if duration_ns > 0 && started.elapsed().as_nanos() as u64 >= duration_ns
+                    {
+                        Some(StopReason::Duration)
+                    } else {
+                        None
+                    };
+                    if let Some(why) = why {
+                        if brake_limit.is_zero() {
+                            break why;
+                        }
+                        self.begin_stop(&mut pending_event);
+                        stopping = Some((why, Instant::now()));
+                    }
+                }
+                Some((why, since)) => {
+                    if self.latest.speed_mps.abs() < STANDSTILL_MPS {
+                        tracing::info!("the vehicle stands");
+                        break why;
+                    }
+                    if since.elapsed() >= brake_limit {
+                        tracing::warn!(
+                            speed_mps = self.latest.speed_mps,
+                            "brake_on_exit_s over before the vehicle stood; the plant's own safe stop takes over"
+                        );
+                        break why;
+                    }
+                }
             }
             // Between cycles: serve the control plane until the next cycle is due.
             loop {
-                requests += self.serve_control(&mut pending_event)? as u64;
+                requests += self.serve_control(&mut pending_event, stopping.is_some())? as u64;
                 let now = self.clock.now_ns();
-                if now >= next_ns || stop.load(Ordering::Acquire) {
+                if now >= next_ns || (stopping.is_none() && stop.load(Ordering::Acquire)) {
                     break;
                 }
                 let wait = Duration::from_nanos((next_ns - now).min(5_000_000));
                 self.control.wait(wait)?;
             }
-            if stop.load(Ordering::Acquire) {
-                break StopReason::Requested;
+            if stopping.is_none() && stop.load(Ordering::Acquire) {
+                continue;
             }
             self.take_latest_state()?;
             let cycle_start = self.clock.now_ns();
@@ -371,11 +402,10 @@ impl LiveGuard {
                 next_ns = now;
             }
         };
-        tracing::info!(
-            ?reason,
-            "stopping: no more plans; the pre-compensator brakes"
-        );
-        self.brake_and_stop();
+        if let Some(pre) = self.pre.take() {
+            let st = pre.stop();
+            tracing::info!(?reason, ?st, "stopped; pre-compensator stopped");
+        }
         tc.sort_by(f64::total_cmp);
         let q = |p: f64| {
             if tc.is_empty() {
@@ -419,7 +449,12 @@ impl LiveGuard {
             .map_or_else(|| self.core.shared_plan().stats(), |p| p.stats())
     }
 
-    fn serve_control(&mut self, event: &mut Option<String>) -> Result<usize, LiveError> {
+    /// Answers waiting control requests; while `stopping`, everything but `GetStatus` is refused.
+    fn serve_control(
+        &mut self,
+        event: &mut Option<String>,
+        stopping: bool,
+    ) -> Result<usize, LiveError> {
         let Self {
             control,
             core,
@@ -431,6 +466,11 @@ impl LiveGuard {
         } = self;
         let probes = cfg.policy.health_probes;
         let served = control.serve_pending(|req| {
+            if stopping && req != ipc_schema::ControlRequest::GetStatus {
+                return ipc_schema::ControlReply::Refused {
+                    reason: "the guard is stopping".into(),
+                };
+            }
             let o = control::handle(req, core, connector, Some(latest), clock, probes);
             if let Some(e) = o.event {
                 *event = Some(match event.take() {
@@ -443,29 +483,76 @@ impl LiveGuard {
         Ok(served)
     }
 
-    /// Stops planning; the pre-compensator plays out the buffer and then brakes (the
-    /// buffer's minimum-risk command) until the car stands or `run.brake_on_exit_s` passes.
-    fn brake_and_stop(&mut self) {
-        let limit = Duration::from_secs_f64(self.cfg.run.brake_on_exit_s);
-        let started = Instant::now();
-        while started.elapsed() < limit {
-            match self.take_latest_state() {
-                Ok(_) => {}
-                Err(e) => {
-                    tracing::warn!(error = %e, "state not read while braking");
-                    break;
-                }
-            }
-            if self.latest.speed_mps.abs() < 0.05 {
-                tracing::info!("vehicle stands");
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(5));
+    /// From now on the policies' steering is planned with as before, but their acceleration is
+    /// replaced by braking at `guard.mrm_decel_mps2`: a stop under control, on the track. A dead
+    /// policy still sends the watchdog to the minimum-risk manoeuvre (which brakes as well).
+    fn begin_stop(&mut self, event: &mut Option<String>) {
+        let decel = self.cfg.guard.mrm_decel_mps2;
+        let old = self
+            .core
+            .replace_primary(Box::new(StoppingPolicy::placeholder()));
+        self.core
+            .replace_primary(Box::new(StoppingPolicy::new(old, decel)));
+        if let Some(b) = self.core.set_backup(None) {
+            self.core
+                .set_backup(Some(Box::new(StoppingPolicy::new(b, decel))));
         }
-        if let Some(pre) = self.pre.take() {
-            let st = pre.stop();
-            tracing::info!(?st, "pre-compensator stopped");
+        let e = format!("stopping: braking at {decel} m/s^2 with the policy's steering");
+        tracing::info!("{e}");
+        *event = Some(e);
+    }
+}
+
+/// Below this speed the vehicle stands, m/s.
+const STANDSTILL_MPS: f64 = 0.1;
+
+/// A policy's steering with braking instead of its acceleration (the controlled stop at the
+/// end of a run).
+struct StoppingPolicy {
+    inner: Option<Box<dyn Policy>>,
+    decel_mps2: f64,
+}
+
+impl StoppingPolicy {
+    fn placeholder() -> Self {
+        Self {
+            inner: None,
+            decel_mps2: 0.0,
         }
+    }
+
+    fn new(inner: Box<dyn Policy>, decel_mps2: f64) -> Self {
+        Self {
+            inner: Some(inner),
+            decel_mps2: decel_mps2.abs(),
+        }
+    }
+}
+
+impl Policy for StoppingPolicy {
+    fn name(&self) -> &str {
+        self.inner.as_ref().map_or("stopping", |p| p.name())
+    }
+
+    fn query(
+        &mut self,
+        cycle_id: u64,
+        state: &VehicleState,
+        deadline_ns: u64,
+        clock: &dyn Clock,
+    ) -> Result<crate::policy::PolicyAnswer, crate::policy::PolicyFault> {
+        let inner = self
+            .inner
+            .as_mut()
+            .ok_or(crate::policy::PolicyFault::Dead)?;
+        let mut a = inner.query(cycle_id, state, deadline_ns, clock)?;
+        // Brake, but never reverse: at a standstill the predicted speed stays at zero.
+        a.accel_mps2 = if state.speed_mps > 0.0 {
+            -self.decel_mps2
+        } else {
+            0.0
+        };
+        Ok(a)
     }
 }
 

@@ -4,6 +4,7 @@
 //! `pub fn run(args: Args) -> anyhow::Result<()>`, then add one variant to [`Command`] and one
 //! arm to [`Command::run`].
 
+pub mod demo;
 pub mod estimate;
 pub mod replay;
 pub mod run;
@@ -23,6 +24,9 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The live demo: plant, policy and guard as real processes over iceoryx2 on the closed
+    /// track, for a bounded time; prints the result and where the plots and records are.
+    Demo(demo::Args),
     /// Run the live guard between a plant and a policy over iceoryx2 (TOML config).
     Run(run::Args),
     /// Summarise a flight record written by `guard run`, and export it as CSV.
@@ -40,6 +44,7 @@ pub enum Command {
 impl Command {
     pub fn run(self) -> anyhow::Result<()> {
         match self {
+            Command::Demo(a) => demo::run(a),
             Command::Run(a) => run::run(a),
             Command::Replay(a) => replay::run(a),
             Command::Estimate(a) => estimate::run(a),

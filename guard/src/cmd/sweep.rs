@@ -15,6 +15,9 @@ pub struct Args {
     /// Print one JSON object instead of the tables.
     #[arg(long)]
     pub json: bool,
+    /// Also write the JSON object to this file (the tables still print).
+    #[arg(long)]
+    pub json_out: Option<PathBuf>,
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -33,6 +36,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let report = run_sweep(&grid, &|| bar.inc(1))?;
     bar.finish_and_clear();
+    if let Some(p) = &args.json_out {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -547,13 +547,15 @@ impl GuardCore {
         let capacity =
             (4 * history_ns.div_ceil(dt_ns.max(1)) as usize + 2 * cfg.horizon + 16).max(1024);
         let shared = SharedPlan::new(PlanBuffer::new(capacity, history_ns, cfg.mrm_decel_mps2));
+        // The pre-compensator's envelope bounds the steering rate per planning slot too.
+        shared.set_rate_window_ns(dt_ns);
         Ok(Self {
             model: cfg.model.params(),
             watchdog: Watchdog::new(WatchdogParams {
                 healthy_cycles_to_recover: cfg.healthy_cycles_to_recover,
                 stale_state_ns: secs_to_ns(cfg.stale_state_s),
             }),
-            fill_envelope: Envelope::new(cfg.envelope_limits()),
+            fill_envelope: Envelope::with_rate_window(cfg.envelope_limits(), dt_ns),
             t_a_ns: secs_to_ns(cfg.t_a_s),
             dt_ns,
             cfg,
@@ -764,7 +766,7 @@ impl GuardCore {
             state.stamp_ns
         };
         let measured = kinematic_from_state(state);
-        let (x0, prev_cmd) = {
+        let (x0, first_range) = {
             let buf = self.shared.buffer();
             let x0 = if compensate {
                 let s = shift_state(
@@ -781,11 +783,13 @@ impl GuardCore {
             } else {
                 measured
             };
-            let prev_at = if plan_b { first_slot_ns } else { t0 };
-            let prev = buf
-                .command_at(prev_at.saturating_sub(1))
-                .map(|c| (c.steering_rad, c.valid_from_ns));
-            (x0, prev)
+            // The envelope's rate history: what the buffer forwards during the slot before
+            // this plan's first (passthrough: before this cycle's start, the earliest its
+            // command can be valid).
+            let first_at = if plan_b { first_slot_ns } else { t0 };
+            self.fill_envelope
+                .seed_history(buf.steering_changes(first_at.saturating_sub(self.dt_ns), first_at));
+            (x0, self.fill_envelope.steering_range_rad(first_at))
         };
 
         // Step 4: rollouts (primary always: plan or recovery probe; backup when needed).
@@ -877,18 +881,26 @@ impl GuardCore {
         } else {
             &self.rollout
         };
-        self.fill_envelope.set_last(prev_cmd);
         if plan_b {
             let n = rollout.len();
             rollout.steering_into(&mut self.u_ref[..n]);
             let u_start = x0.delta_a_rad;
-            let u_prev = prev_cmd.map_or(u_start, |(s, _)| s);
-            let report = match self.qp.solve(&self.u_ref[..n], u_start, u_prev) {
+            // No history (start-up): no rate bound on the first slot.
+            let (lo, hi) = first_range.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+            let report = match self
+                .qp
+                .solve_with_first_range(&self.u_ref[..n], u_start, lo, hi)
+            {
                 Ok(r) => r,
                 Err(e) => {
                     // Only a length mismatch can get here (n < N after a fault): keep û.
                     tracing::error!(error = %e, "QP not run");
-                    self.qp.feasible_fallback(&self.u_ref[..n], u_prev);
+                    let mid = if lo.is_finite() && hi.is_finite() {
+                        0.5 * (lo + hi)
+                    } else {
+                        u_start
+                    };
+                    self.qp.feasible_fallback(&self.u_ref[..n], mid);
                     QpReport {
                         status: QpStatus::Failed,
                         iterations: 0,

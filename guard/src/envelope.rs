@@ -6,11 +6,15 @@
 //! - steering: `|δ| <= δ_max`;
 //! - friction: the kinematic lateral acceleration `v² κ(δ) = v² tan(δ) C_r / L <= μ g`, i.e.
 //!   `|δ| <= atan(μ g L / (C_r v²))` (Eq. 1's curvature);
-//! - steering rate: the forwarded command sequence changes by at most
-//!   `rate_max · (t_new - t_change)`, where the times are the commands' valid-from times (their
-//!   buffer slots) and `t_change` is when the forwarded steering last changed. For a plan whose
-//!   slots are `dt` apart this is exactly the Plan-B QP's `|u_i - u_{i-1}| <= rate_max dt`;
-//!   a jump that comes sooner (a late plan) is spread over the following slots;
+//! - steering rate: over any interval shorter than the rate window `W` (the planning slot
+//!   `dt`), the forwarded steering changes by at most `rate_max · W`. A command valid from `t`
+//!   must lie within `rate_max · W` of every steering value in force during `[t - W, t)`. For a
+//!   plan whose slots are `dt = W` apart this is exactly the Plan-B QP's
+//!   `|u_i - u_{i-1}| <= rate_max dt`; it also holds across plans that start at any offset
+//!   from the previous plan's slot grid (a new plan's first slot shortly after an old slot
+//!   boundary must respect both old values), which a bound on consecutive changes alone would
+//!   not. The times are the commands' valid-from times (their buffer slots). The core gives the
+//!   QP the same range for the first slot ([`Envelope::steering_range_rad`]);
 //! - acceleration: `a_min <= a <= a_max`.
 //!
 //! The position bounds win over the rate bound: when the friction limit tightens (the car got
@@ -18,6 +22,16 @@
 //!
 //! A non-finite steering is replaced by the last forwarded steering (0 if none); a non-finite
 //! acceleration by the safe braking value.
+//!
+//! The rate bound keeps the forwarded changes of the last window in a fixed-capacity history
+//! ([`HISTORY_CAPACITY`] entries, allocated once; if more changes than that fall within one
+//! window, the oldest is forgotten).
+
+/// Rate window when none is given: the paper's planning slot, 0.04 s.
+pub const DEFAULT_RATE_WINDOW_S: f64 = 0.04;
+
+/// Changes of the forwarded steering remembered for the rate bound.
+pub const HISTORY_CAPACITY: usize = 32;
 
 /// Limits of the envelope.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,7 +86,10 @@ pub struct EnvelopeCounters {
 #[derive(Debug, Clone)]
 pub struct Envelope {
     limits: EnvelopeLimits,
-    last: Option<(f64, u64)>,
+    window_ns: u64,
+    /// Changes of the forwarded steering `(valid_from_ns, steering_rad)`, strictly increasing in
+    /// time; each is in force until the next.
+    history: Vec<(u64, f64)>,
     counters: EnvelopeCounters,
 }
 
@@ -80,12 +97,27 @@ pub struct Envelope {
 const EPS: f64 = 1e-12;
 
 impl Envelope {
+    /// An envelope with the default rate window ([`DEFAULT_RATE_WINDOW_S`]).
     pub fn new(limits: EnvelopeLimits) -> Self {
+        Self::with_rate_window(limits, crate::clock::secs_to_ns(DEFAULT_RATE_WINDOW_S))
+    }
+
+    /// An envelope whose rate bound is `rate_max · W` per window `W = window_ns` (> 0).
+    pub fn with_rate_window(limits: EnvelopeLimits, window_ns: u64) -> Self {
         Self {
             limits,
-            last: None,
+            window_ns: window_ns.max(1),
+            history: Vec::with_capacity(HISTORY_CAPACITY),
             counters: EnvelopeCounters::default(),
         }
+    }
+
+    pub fn rate_window_ns(&self) -> u64 {
+        self.window_ns
+    }
+
+    pub fn set_rate_window_ns(&mut self, window_ns: u64) {
+        self.window_ns = window_ns.max(1);
     }
 
     pub fn limits(&self) -> &EnvelopeLimits {
@@ -98,13 +130,75 @@ impl Envelope {
 
     /// The last forwarded steering and its valid-from time.
     pub fn last(&self) -> Option<(f64, u64)> {
-        self.last
+        self.history.last().map(|&(t, s)| (s, t))
     }
 
-    /// Starts the rate bound from a known previous command (e.g. the buffer's command before a
-    /// plan's first slot), or forgets it.
-    pub fn set_last(&mut self, last: Option<(f64, u64)>) {
-        self.last = last.filter(|(s, _)| s.is_finite());
+    /// Replaces the rate history by the given changes `(valid_from_ns, steering_rad)` (e.g. the
+    /// buffer's commands before a plan's first slot), oldest first; non-finite values and
+    /// entries not later than their predecessor are skipped.
+    pub fn seed_history(&mut self, changes: impl IntoIterator<Item = (u64, f64)>) {
+        self.history.clear();
+        for (t, v) in changes {
+            if v.is_finite() && self.history.last().is_none_or(|&(tp, _)| t > tp) {
+                self.push_change(t, v);
+            }
+        }
+    }
+
+    /// The steering range the rate bound allows for a command valid from `t_ns`:
+    /// `[max(v) - ρ, min(v) + ρ]` over the values `v` in force during `[t - W, t)`, with
+    /// `ρ = rate_max · W`. `None` when nothing was in force then (no bound). If the history is
+    /// inconsistent (the range is empty) the midpoint is returned as a one-point range.
+    pub fn steering_range_rad(&self, t_ns: u64) -> Option<(f64, f64)> {
+        let from = t_ns.saturating_sub(self.window_ns);
+        let mut lo = f64::INFINITY;
+        let mut hi = f64::NEG_INFINITY;
+        let mut any = false;
+        for (i, &(start, v)) in self.history.iter().enumerate() {
+            let end = self.history.get(i + 1).map_or(u64::MAX, |n| n.0);
+            if start < t_ns && end > from {
+                lo = lo.min(v);
+                hi = hi.max(v);
+                any = true;
+            }
+        }
+        if !any {
+            return None;
+        }
+        let rho = self.limits.rate_max_radps * self.window_ns as f64 * 1e-9;
+        let (a, b) = (hi - rho, lo + rho);
+        Some(if a <= b {
+            (a, b)
+        } else {
+            let mid = 0.5 * (a + b);
+            (mid, mid)
+        })
+    }
+
+    fn push_change(&mut self, t_ns: u64, v: f64) {
+        match self.history.last_mut() {
+            // The same valid-from time again (a slot forwarded at every tick): replace.
+            Some(last) if last.0 >= t_ns => {
+                last.1 = v;
+            }
+            Some(&mut (_, prev)) if (prev - v).abs() <= EPS => {}
+            _ => {
+                // Forget changes no longer in force during the window of `t_ns`.
+                let from = t_ns.saturating_sub(self.window_ns);
+                let keep_from = self
+                    .history
+                    .iter()
+                    .rposition(|&(start, _)| start <= from)
+                    .unwrap_or(0);
+                if keep_from > 0 {
+                    self.history.drain(..keep_from);
+                }
+                if self.history.len() == HISTORY_CAPACITY {
+                    self.history.remove(0);
+                }
+                self.history.push((t_ns, v));
+            }
+        }
     }
 
     /// Steering bound from friction at `speed_mps`: `atan(μ g L / (C_r v²))`.
@@ -137,7 +231,7 @@ impl Envelope {
         let mut steer = cmd.steering_rad;
         if !steer.is_finite() {
             non_finite = true;
-            steer = self.last.map_or(0.0, |(s, _)| s);
+            steer = self.last().map_or(0.0, |(s, _)| s);
         }
         let mut accel = cmd.accel_mps2;
         if !accel.is_finite() {
@@ -146,10 +240,8 @@ impl Envelope {
         }
 
         let mut rate_limited = false;
-        if let Some((prev, t_prev)) = self.last {
-            let elapsed_s = valid_from_ns.saturating_sub(t_prev) as f64 * 1e-9;
-            let step = l.rate_max_radps * elapsed_s;
-            let limited = steer.clamp(prev - step, prev + step);
+        if let Some((lo, hi)) = self.steering_range_rad(valid_from_ns) {
+            let limited = steer.clamp(lo, hi);
             if (limited - steer).abs() > EPS {
                 rate_limited = true;
                 steer = limited;
@@ -183,11 +275,7 @@ impl Envelope {
         if friction_limited {
             self.counters.friction_limited += 1;
         }
-        // The rate bound measures from the last *change* of the forwarded steering.
-        match self.last {
-            Some((prev, _)) if (prev - steer).abs() <= EPS => {}
-            _ => self.last = Some((steer, valid_from_ns)),
-        }
+        self.push_change(valid_from_ns, steer);
         Verdict {
             command: out,
             clamped,
@@ -257,7 +345,7 @@ mod tests {
     fn rate_bound_spreads_a_jump_over_slots() {
         let mut e = Envelope::new(limits());
         e.apply(cmd(0.0, 0.0), 0, 1.0);
-        // 0.3 rad asked 40 ms later: at most 0.04 rad.
+        // 0.3 rad asked 40 ms later: at most rate * W = 0.04 rad.
         let v = e.apply(cmd(0.3, 0.0), 40 * MS, 1.0);
         assert!(v.clamped);
         assert!((v.command.steering_rad - 0.04).abs() < 1e-12);
@@ -268,9 +356,35 @@ mod tests {
         let v = e.apply(cmd(0.3, 0.0), 80 * MS, 1.0);
         assert!((v.command.steering_rad - 0.08).abs() < 1e-12);
         assert_eq!(e.counters().rate_limited, 3);
-        // A held command accumulates allowance: after 1 s of holding, a 0.3 rad step is fine.
+        // Holding does not bank allowance: a step after a long hold is still at most 0.04.
         let v = e.apply(cmd(0.38, 0.0), 1_080 * MS, 1.0);
+        assert!((v.command.steering_rad - 0.12).abs() < 1e-12);
+        // Steps of at most rate * W each window pass unchanged.
+        let v = e.apply(cmd(0.16, 0.0), 1_120 * MS, 1.0);
         assert!(!v.clamped);
+    }
+
+    #[test]
+    fn a_plan_starting_off_the_old_grid_respects_every_value_of_the_last_window() {
+        let mut e = Envelope::new(limits());
+        // Old plan: 0.0 from 0, 0.04 from 40 ms (a full step).
+        e.apply(cmd(0.0, 0.0), 0, 1.0);
+        e.apply(cmd(0.04, 0.0), 40 * MS, 1.0);
+        // A new plan starts 5 ms later and asks for 0.08: within 0.04 of the 0.04 in force,
+        // but 0.08 from the 0.0 that was in force 35 ms before: not allowed.
+        assert_eq!(e.steering_range_rad(45 * MS), Some((0.0, 0.04)));
+        let v = e.apply(cmd(0.08, 0.0), 45 * MS, 1.0);
+        assert!((v.command.steering_rad - 0.04).abs() < 1e-12);
+        // Once the 0.0 has left the window (after 80 ms), the step is allowed.
+        let (lo, hi) = e.steering_range_rad(81 * MS).unwrap();
+        assert!(lo.abs() < 1e-12 && (hi - 0.08).abs() < 1e-12, "{lo} {hi}");
+        assert!(!e.apply(cmd(0.08, 0.0), 81 * MS, 1.0).clamped);
+        // Seeding replaces the history (as the core does from the buffer).
+        e.seed_history([(100 * MS, 0.2), (120 * MS, 0.22), (110 * MS, 9.0)]);
+        assert_eq!(e.last(), Some((0.22, 120 * MS)));
+        let (lo, hi) = e.steering_range_rad(130 * MS).unwrap();
+        assert!((lo - 0.18).abs() < 1e-12 && (hi - 0.24).abs() < 1e-12);
+        assert_eq!(e.steering_range_rad(50 * MS), None);
     }
 
     #[test]
@@ -311,8 +425,11 @@ mod tests {
         ) {
             let l = limits();
             let mut e = Envelope::new(l);
+            let w = e.rate_window_ns();
+            let rho = l.rate_max_radps * w as f64 * 1e-9;
             let mut t = 0u64;
-            let mut prev: Option<(f64, u64)> = None;
+            // The test's own record of the forwarded changes (same time: replaced).
+            let mut changes: Vec<(u64, f64)> = Vec::new();
             for (s, a, dt_ms, v) in seq {
                 t += dt_ms * MS;
                 let out = e.apply(cmd(s, a), t, v).command;
@@ -320,14 +437,32 @@ mod tests {
                 prop_assert!(out.steering_rad.abs() <= e.steering_limit_rad(v) + 1e-12);
                 prop_assert!(v * v * out.steering_rad.tan().abs() / l.wheelbase_m <= l.friction_mu * GRAVITY_MPS2 + 1e-9);
                 prop_assert!(out.accel_mps2 >= l.accel_min_mps2 && out.accel_mps2 <= l.accel_max_mps2);
-                if let Some((p, tp)) = prev {
-                    // Rate holds unless the position bound forced a larger move.
-                    let allowed = l.rate_max_radps * (t - tp) as f64 * 1e-9 + 1e-12;
-                    let forced = p.abs() > e.steering_limit_rad(v);
-                    prop_assert!(forced || (out.steering_rad - p).abs() <= allowed);
+                // Rate: within rho of every value in force during [t - W, t), unless the
+                // position bound forced a bigger move or an earlier forced move left the window
+                // inconsistent (values more than 2 rho apart).
+                let window: Vec<f64> = changes
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, &(start, _))| {
+                        let end = changes.get(i + 1).map_or(u64::MAX, |n| n.0);
+                        start < t && end > t.saturating_sub(w)
+                    })
+                    .map(|(_, &(_, val))| val)
+                    .collect();
+                let spread = window.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+                    - window.iter().cloned().fold(f64::INFINITY, f64::min);
+                let bound = e.steering_limit_rad(v);
+                let forced = window.iter().any(|p| p.abs() > bound + 1e-12);
+                if !forced && spread <= 2.0 * rho {
+                    for p in &window {
+                        prop_assert!((out.steering_rad - p).abs() <= rho + 1e-12,
+                            "t {} out {} vs {} (window {:?})", t, out.steering_rad, p, window);
+                    }
                 }
-                if prev.is_none_or(|(p, _)| (p - out.steering_rad).abs() > 1e-12) {
-                    prev = Some((out.steering_rad, t));
+                match changes.last_mut() {
+                    Some(last) if last.0 == t => last.1 = out.steering_rad,
+                    Some(last) if (last.1 - out.steering_rad).abs() <= 1e-12 => {}
+                    _ => changes.push((t, out.steering_rad)),
                 }
             }
         }

@@ -188,6 +188,23 @@ impl PlanBuffer {
         }
     }
 
+    /// The steering changes the buffer holds over `[from_ns, to_ns)`, as
+    /// `(valid_from_ns, steering_rad)`: the slot in force at `from_ns` (if any; a gap after it
+    /// holds its steering) and every slot that starts inside the interval. The envelope's rate
+    /// history is seeded from this.
+    pub fn steering_changes(
+        &self,
+        from_ns: u64,
+        to_ns: u64,
+    ) -> impl Iterator<Item = (u64, f64)> + '_ {
+        let i = self.slots.partition_point(|s| s.start_ns <= from_ns);
+        let first = i.saturating_sub(1);
+        self.slots[first..]
+            .iter()
+            .take_while(move |s| s.start_ns < to_ns)
+            .map(|s| (s.start_ns, s.command.steering_rad))
+    }
+
     /// End of the safe buffer: the end of the last planned slot.
     pub fn safe_end_ns(&self) -> Option<u64> {
         self.slots.last().map(|s| s.end_ns)
@@ -276,6 +293,22 @@ mod tests {
         assert_eq!(b.safe_end_ns(), Some(220));
         assert_eq!(b.next_change_after(100), Some(140));
         assert_eq!(b.next_change_after(220), None);
+    }
+
+    #[test]
+    fn steering_changes_cover_the_window() {
+        let mut b = PlanBuffer::new(64, 1_000, 4.0);
+        assert_eq!(b.steering_changes(0, 100).count(), 0);
+        b.write_plan(0, DT, &plan(&[1.0, 2.0, 3.0]), CommandSource::Primary, 0)
+            .unwrap();
+        let c: Vec<_> = b.steering_changes(50, 100).collect();
+        assert_eq!(c, vec![(40, 2.0), (80, 3.0)]);
+        let c: Vec<_> = b.steering_changes(40, 80).collect();
+        assert_eq!(c, vec![(40, 2.0)]);
+        // After the end: the last slot still holds.
+        let c: Vec<_> = b.steering_changes(500, 600).collect();
+        assert_eq!(c, vec![(80, 3.0)]);
+        assert_eq!(b.steering_changes(0, 0).count(), 0);
     }
 
     #[test]

@@ -90,6 +90,7 @@ pub struct TickStats {
 pub struct SharedPlan {
     buffer: Mutex<PlanBuffer>,
     measured_speed_bits: AtomicU64,
+    rate_window_ns: AtomicU64,
     counters: TickCounters,
 }
 
@@ -98,6 +99,9 @@ impl SharedPlan {
         Arc::new(Self {
             buffer: Mutex::new(buffer),
             measured_speed_bits: AtomicU64::new(0f64.to_bits()),
+            rate_window_ns: AtomicU64::new(crate::clock::secs_to_ns(
+                crate::envelope::DEFAULT_RATE_WINDOW_S,
+            )),
             counters: TickCounters::default(),
         })
     }
@@ -114,6 +118,16 @@ impl SharedPlan {
             self.measured_speed_bits
                 .store(v.abs().to_bits(), Ordering::Release);
         }
+    }
+
+    /// The envelope's steering-rate window (the planning slot `dt`; the core sets it).
+    pub fn set_rate_window_ns(&self, window_ns: u64) {
+        self.rate_window_ns
+            .store(window_ns.max(1), Ordering::Release);
+    }
+
+    pub fn rate_window_ns(&self) -> u64 {
+        self.rate_window_ns.load(Ordering::Acquire)
     }
 
     pub fn measured_speed_mps(&self) -> f64 {
@@ -168,6 +182,8 @@ impl<S: CommandSink> Precompensator<S> {
         let c = &self.shared.counters;
         c.ticks.fetch_add(1, Ordering::Relaxed);
         let buffered = self.shared.buffer().command_at(now_ns)?;
+        self.envelope
+            .set_rate_window_ns(self.shared.rate_window_ns());
         let speed = buffered
             .speed_mps
             .abs()

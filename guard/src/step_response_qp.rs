@@ -10,11 +10,13 @@
 //!
 //! with the unit step response `r_i = 1 - e^{-K i dt}` of the steering actuator. Added here
 //! (beyond the paper's Eq. 5): `|u_i| <= δ_max` and `|u_i - u_{i-1}| <= rate_max dt` for
-//! `i = 2..N`, and `|u_1 - u_prev| <= rate_max dt` against the command the actuator is given just
-//! before this plan's first slot (`u_prev`: the steering-rate bound is a bound on the forwarded
-//! command sequence, which the safety envelope checks too; `u_start` is the *actual* steering,
-//! so it stays the objective's `u_0` as in the paper, and `u_prev` falls back to it when there
-//! is no previous command).
+//! `i = 2..N`, and for the first slot a range `lo <= u_1 <= hi` from the commands already
+//! forwarded: the steering-rate bound is a bound on the forwarded command sequence, which the
+//! safety envelope enforces too, so `u_1` must be within `rate_max dt` of every command in force
+//! during the slot before it ([`crate::envelope::Envelope::steering_range_rad`];
+//! [`StepResponseQp::solve`] takes a single previous command `u_prev` instead:
+//! `|u_1 - u_prev| <= rate_max dt`). `u_start` is the *actual* steering, so it stays the
+//! objective's `u_0` as in the paper.
 //!
 //! # As a QP
 //!
@@ -37,7 +39,7 @@
 //!
 //! The solver is set up once (presolve and zero-dropping off, so clarabel accepts data updates;
 //! iterative refinement off, which halves the solve time at this size; tolerances 1e-6, i.e.
-//! micro-radians). Per cycle only `q` (from `û`) and `b` (from `u_start` and `u_prev`) change,
+//! micro-radians). Per cycle only `q` (from `û`) and `b` (from `u_start` and the first range) change,
 //! written with clarabel's `update_q` / `update_b`. `P` and `A` are rewritten in place
 //! (`update_P`, `update_A`, same sparsity) only when `Q_ac`, `R_ac`, `K` or `dt` change. If the
 //! solver does not reach a solution the caller gets [`StepResponseQp::feasible_fallback`]: `û`
@@ -179,7 +181,13 @@ impl StepResponseQp {
         let a = constraint_matrix(n, lag_factor(&params));
         let q = vec![0.0; 2 * n];
         let mut b = vec![0.0; 5 * n];
-        fill_b(&params, 0.0, 0.0, &mut b);
+        fill_b(
+            &params,
+            0.0,
+            -params.max_step_rad(),
+            params.max_step_rad(),
+            &mut b,
+        );
 
         let settings = DefaultSettings::<f64> {
             verbose: false,
@@ -246,6 +254,23 @@ impl StepResponseQp {
         u_start_rad: f64,
         u_prev_rad: f64,
     ) -> Result<QpReport, QpError> {
+        let step = self.params.max_step_rad();
+        let u_prev = self.clamp_prev(u_prev_rad);
+        self.solve_with_first_range(u_ref, u_start_rad, u_prev - step, u_prev + step)
+    }
+
+    /// [`StepResponseQp::solve`] with the rate bound of `u_1` given as a range
+    /// `first_lo <= u_1 <= first_hi` (the safety envelope's range for the first slot, which
+    /// accounts for every command in force during the slot before it). The range is
+    /// intersected with the steering bounds; an empty or non-finite range becomes a feasible
+    /// one (its clipped midpoint, or the whole steering range).
+    pub fn solve_with_first_range(
+        &mut self,
+        u_ref: &[f64],
+        u_start_rad: f64,
+        first_lo_rad: f64,
+        first_hi_rad: f64,
+    ) -> Result<QpReport, QpError> {
         let n = self.params.horizon;
         if u_ref.len() != n {
             return Err(QpError::ReferenceLength {
@@ -253,16 +278,16 @@ impl StepResponseQp {
                 want: n,
             });
         }
-        let u_prev = self.clamp_prev(u_prev_rad);
+        let (lo, hi) = self.first_range(first_lo_rad, first_hi_rad);
         if !(u_start_rad.is_finite() && u_ref.iter().all(|v| v.is_finite())) {
-            self.feasible_fallback(u_ref, u_prev);
+            self.fallback_in_range(u_ref, lo, hi);
             return Ok(self.report(QpStatus::Failed, 0, 0.0, u_ref, u_start_rad));
         }
-        // q = [0, -Q û]; b carries u_0 (first lag row) and u_prev (first rate rows).
+        // q = [0, -Q û]; b carries u_0 (first lag row) and the first slot's range.
         for k in 0..n {
             self.q[n + k] = -self.params.q_ac * u_ref[k];
         }
-        fill_b(&self.params, u_start_rad, u_prev, &mut self.b);
+        fill_b(&self.params, u_start_rad, lo, hi, &mut self.b);
         let updated = self
             .solver
             .update_q(&self.q)
@@ -279,16 +304,20 @@ impl StepResponseQp {
         };
         let (iters, time) = (sol.iterations, sol.solve_time);
         if status == QpStatus::Failed || sol.x.iter().any(|v| !v.is_finite()) {
-            self.feasible_fallback(u_ref, u_prev);
+            self.fallback_in_range(u_ref, lo, hi);
             return Ok(self.report(QpStatus::Failed, iters, time, u_ref, u_start_rad));
         }
         // Interior-point iterates sit a tolerance inside or outside the bounds: project so the
         // returned commands satisfy them exactly.
         let max = self.params.steering_max_rad;
         let step = self.params.max_step_rad();
-        let mut prev = u_prev;
+        let mut prev = 0.0;
         for k in 0..n {
-            let v = sol.x[k].clamp(prev - step, prev + step).clamp(-max, max);
+            let v = if k == 0 {
+                sol.x[0].clamp(lo, hi)
+            } else {
+                sol.x[k].clamp(prev - step, prev + step).clamp(-max, max)
+            };
             self.u[k] = v;
             prev = v;
         }
@@ -330,14 +359,39 @@ impl StepResponseQp {
     /// `û` clipped into the steering and rate bounds slot by slot (a feasible point of the QP;
     /// used when the solver fails).
     pub fn feasible_fallback(&mut self, u_ref: &[f64], u_prev_rad: f64) {
+        let step = self.params.max_step_rad();
+        let u_prev = self.clamp_prev(u_prev_rad);
+        let (lo, hi) = self.first_range(u_prev - step, u_prev + step);
+        self.fallback_in_range(u_ref, lo, hi);
+    }
+
+    /// The fallback with `u_1` in `[lo, hi]` (already made feasible by `first_range`).
+    fn fallback_in_range(&mut self, u_ref: &[f64], lo: f64, hi: f64) {
         let max = self.params.steering_max_rad;
         let step = self.params.max_step_rad();
-        let mut prev = self.clamp_prev(u_prev_rad);
+        let mut prev = 0.5 * (lo + hi);
         for (k, &r) in u_ref.iter().enumerate().take(self.params.horizon) {
             let target = if r.is_finite() { r } else { prev };
-            let v = target.clamp(prev - step, prev + step).clamp(-max, max);
+            let v = if k == 0 {
+                target.clamp(lo, hi)
+            } else {
+                target.clamp(prev - step, prev + step).clamp(-max, max)
+            };
             self.u[k] = v;
             prev = v;
+        }
+    }
+
+    /// `[lo, hi]` intersected with the steering bounds; never empty, always finite.
+    fn first_range(&self, lo: f64, hi: f64) -> (f64, f64) {
+        let max = self.params.steering_max_rad;
+        let lo = if lo.is_nan() { -max } else { lo.max(-max) };
+        let hi = if hi.is_nan() { max } else { hi.min(max) };
+        if lo <= hi {
+            (lo, hi)
+        } else {
+            let mid = (0.5 * (lo + hi)).clamp(-max, max);
+            (mid, mid)
         }
     }
 
@@ -402,7 +456,7 @@ fn diagonal_csc(nz: Vec<f64>) -> CscMatrix<f64> {
 
 /// Rows `[0,N)`: the lag `y_k - a y_{k-1} - (1-a) u_k = b_k`. Then, on the `u` columns:
 /// `[N,2N)`: `u_i <= δ_max`; `[2N,3N)`: `-u_i <= δ_max`; `[3N,4N)`: `u_i - u_{i-1} <= ρ`;
-/// `[4N,5N)`: `u_{i-1} - u_i <= ρ` (with `u_0 := u_prev` moved into `b`).
+/// `[4N,5N)`: `u_{i-1} - u_i <= ρ` (for `i = 1` the rows are `u_1 <= hi`, `-u_1 <= -lo`).
 fn constraint_matrix(n: usize, a: f64) -> CscMatrix<f64> {
     let mut cols: Vec<Vec<(usize, f64)>> = Vec::with_capacity(2 * n);
     for j in 0..n {
@@ -441,7 +495,8 @@ fn constraint_matrix(n: usize, a: f64) -> CscMatrix<f64> {
     CscMatrix::new(5 * n, 2 * n, colptr, rowval, nzval)
 }
 
-fn fill_b(p: &QpParams, u_start: f64, u_prev: f64, b: &mut [f64]) {
+/// `b` with `u_1` in `[first_lo, first_hi]` (rows `3N` and `4N`).
+fn fill_b(p: &QpParams, u_start: f64, first_lo: f64, first_hi: f64, b: &mut [f64]) {
     let n = p.horizon;
     let rho = p.max_step_rad();
     b[..n].fill(0.0);
@@ -452,8 +507,8 @@ fn fill_b(p: &QpParams, u_start: f64, u_prev: f64, b: &mut [f64]) {
         b[3 * n + i] = rho;
         b[4 * n + i] = rho;
     }
-    b[3 * n] = rho + u_prev;
-    b[4 * n] = rho - u_prev;
+    b[3 * n] = first_hi;
+    b[4 * n] = -first_lo;
 }
 
 #[cfg(test)]
@@ -711,6 +766,39 @@ mod tests {
         let mut p3 = p2;
         p3.horizon = 9;
         assert!(reused.set_params(p3).is_err());
+    }
+
+    #[test]
+    fn the_first_slot_range_is_honoured_and_made_feasible() {
+        let p = params(6);
+        let mut qp = StepResponseQp::new(p).unwrap();
+        let u_ref = [0.3; 6];
+        qp.solve_with_first_range(&u_ref, 0.0, -0.01, 0.05).unwrap();
+        // Interior-point answers sit within the solver tolerance (1e-6) of an active bound.
+        assert!(
+            (qp.solution()[0] - 0.05).abs() < 1e-6,
+            "{}",
+            qp.solution()[0]
+        );
+        // An empty range becomes its midpoint; one outside the steering bound is clipped.
+        qp.solve_with_first_range(&u_ref, 0.0, 0.2, 0.1).unwrap();
+        assert!(
+            (qp.solution()[0] - 0.15).abs() < 1e-9,
+            "a one-point range is exact"
+        );
+        qp.solve_with_first_range(&u_ref, 0.0, 2.0, 3.0).unwrap();
+        assert!(
+            (qp.solution()[0] - p.steering_max_rad).abs() < 1e-9,
+            "clipped to the bound"
+        );
+        let r = qp
+            .solve_with_first_range(&u_ref, 0.0, f64::NEG_INFINITY, f64::INFINITY)
+            .unwrap();
+        assert_eq!(r.status, QpStatus::Solved);
+        assert!(
+            qp.solution()[0] > 0.3,
+            "unbounded first slot leads the step"
+        );
     }
 
     #[test]

@@ -14,7 +14,9 @@
 //!    commands already in the buffer ([`crate::shift`]);
 //! 4. roll the policy out `N` steps on the ideal no-lag model ([`crate::rollout`]);
 //! 5. solve the Plan-B QP, Eq. (5), with `u_0` = the predicted actual steering at the shift
-//!    time ([`crate::step_response_qp`]); the acceleration channel comes from the rollout;
+//!    time and `u_1` inside the steering-rate range the envelope allows after the commands
+//!    already in the buffer ([`crate::step_response_qp`]); the acceleration channel comes from
+//!    the rollout;
 //! 6. fill the buffer slots `[t0 + t̂_c + (k-1) dt, t0 + t̂_c + k dt)`, `k = 1..N`, each passed
 //!    through the safety envelope ([`crate::plan_buffer`], [`crate::envelope`]);
 //! 7. measure `t_c` (from `t0` to when the plan is in the buffer) and update the estimator.

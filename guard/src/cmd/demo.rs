@@ -263,7 +263,7 @@ fn run_config(setup: &Setup, leg: &Leg, domain: &Domain, dir: &Path) -> anyhow::
         1
     };
     let (_, max_s) = setup.compute.unwrap_or((0.0, 0.0));
-    g.query_deadline_s = (2.0 * max_s / queries as f64 + 0.015).max(g.query_deadline_s);
+    g.query_deadline_s = (2.0 * max_s / queries as f64 + 0.025).max(g.query_deadline_s);
     g.cycle_deadline_s = (1.5 * max_s + 0.03)
         .max(g.cycle_deadline_s)
         .max(g.query_deadline_s + 0.01);
@@ -720,10 +720,11 @@ fn print_result(results: &[LegResult], plots: &[PathBuf], out: &Path) {
             int(g, "clamped_commands"),
         );
         println!(
-            "  pre-compensator: {} commands sent, {} ticks missed, {} send errors",
+            "  pre-compensator: {} commands sent, {} ticks missed, {} send errors; guard peak resident memory {:.1} MB",
             int(pre, "commands_sent"),
             int(pre, "missed_ticks"),
             int(pre, "sink_errors"),
+            num(g, "peak_rss_mb"),
         );
         println!("  files: {}", r.dir.display());
         println!("    plant/plant.csv, plant/summary.json   the plant's account");

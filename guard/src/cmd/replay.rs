@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+use std::io::Write;
+
 use anyhow::Context;
 use guard::recorder::{write_csv, Replay, Summary};
 
@@ -22,34 +24,55 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    match report(args) {
+        // `guard replay FILE --csv - | head`: the reader is gone, which is not an error.
+        Err(e)
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) =>
+        {
+            Ok(())
+        }
+        r => r,
+    }
+}
+
+fn report(args: Args) -> anyhow::Result<()> {
+    let mut out = std::io::stdout().lock();
     let replay = Replay::read(&args.file)?;
     let summary = Summary::of(&replay);
     let to_stdout = args.csv.as_deref().is_some_and(|p| p.as_os_str() == "-");
     if !to_stdout {
         if args.json {
-            println!("{}", serde_json::to_string_pretty(&summary)?);
+            writeln!(out, "{}", serde_json::to_string_pretty(&summary)?)?;
         } else {
-            println!(
+            writeln!(
+                out,
                 "flight record {} (domain {}, format {})",
                 args.file.display(),
                 replay.header.domain,
                 replay.header.format_version
-            );
-            print!("{summary}");
+            )?;
+            write!(out, "{summary}")?;
         }
         if args.config {
-            println!("{}", replay.header.config_toml);
+            writeln!(out, "{}", replay.header.config_toml)?;
         }
     }
-    if let Some(out) = &args.csv {
+    if let Some(path) = &args.csv {
         if to_stdout {
-            write_csv(&replay.records, std::io::stdout().lock())
-                .context("writing CSV to standard output")?;
+            write_csv(&replay.records, &mut out).context("writing CSV to standard output")?;
         } else {
-            let f = std::fs::File::create(out)
-                .with_context(|| format!("creating {}", out.display()))?;
-            write_csv(&replay.records, f).with_context(|| format!("writing {}", out.display()))?;
-            println!("wrote {} ({} rows)", out.display(), replay.records.len());
+            let f = std::fs::File::create(path)
+                .with_context(|| format!("creating {}", path.display()))?;
+            write_csv(&replay.records, f).with_context(|| format!("writing {}", path.display()))?;
+            writeln!(
+                out,
+                "wrote {} ({} rows)",
+                path.display(),
+                replay.records.len()
+            )?;
         }
     }
     Ok(())

@@ -163,9 +163,18 @@ fn mode_name(m: GuardMode) -> &'static str {
     }
 }
 
+/// A `kB` field of `/proc/self/status` (e.g. `VmHWM`, the peak resident set), in MB.
+fn proc_status_mb(field: &str) -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with(field))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
 /// The summary as JSON (the demo and the end-to-end tests read it).
 pub fn summary_json(s: &RunSummary) -> serde_json::Value {
     serde_json::json!({
+        "peak_rss_mb": proc_status_mb("VmHWM:"),
         "reason": match s.reason { StopReason::Requested => "signal", StopReason::Duration => "duration" },
         "cycles": s.cycles,
         "fallbacks": s.fallbacks,

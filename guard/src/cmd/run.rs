@@ -118,7 +118,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cfg.guard.horizon
     );
     let domain = cfg.domain()?;
-    let guard = LiveGuard::start(cfg, &stop).context("starting the guard")?;
+    let guard = match LiveGuard::start(cfg, &stop) {
+        Ok(g) => g,
+        Err(e) => {
+            // Leave nothing behind in the domain (other processes' files stay: they are live).
+            guard::live::release_domain(&domain);
+            let _ = ipc_schema::transport::remove_domain_if_unused(&domain);
+            return Err(anyhow::Error::new(e).context("starting the guard"));
+        }
+    };
     eprintln!("guard: running (SIGINT or SIGTERM to stop)");
     let every = args.status_every_s;
     let mut next_status = every;

@@ -61,6 +61,8 @@ pub enum LiveError {
     },
     #[error("pre-compensator: {0}")]
     Precompensator(#[from] SpawnError),
+    #[error("stopped by a signal while starting")]
+    Interrupted,
     #[error(transparent)]
     Recorder(#[from] RecorderError),
 }
@@ -184,9 +186,10 @@ impl LiveGuard {
             if let Some(s) = state_sub.latest()? {
                 break s;
             }
-            if stop.load(Ordering::Acquire)
-                || waited.elapsed().as_secs_f64() > cfg.run.wait_for_plant_s
-            {
+            if stop.load(Ordering::Acquire) {
+                return Err(LiveError::Interrupted);
+            }
+            if waited.elapsed().as_secs_f64() > cfg.run.wait_for_plant_s {
                 return Err(LiveError::NoPlant {
                     service,
                     domain: domain.to_string(),
@@ -252,6 +255,9 @@ impl LiveGuard {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
+        if stop.load(Ordering::Acquire) {
+            return Err(LiveError::Interrupted);
+        }
         tracing::warn!(
             policy = %self.cfg.policy.primary,
             fault = ?last_fault,
@@ -304,6 +310,8 @@ impl LiveGuard {
         let mut tc = Vec::with_capacity(4096);
         let mut overruns = 0u64;
         let mut requests = 0u64;
+        let flush_every = ((1.0 / self.cfg.guard.dt_s).ceil() as u64).max(1);
+        let mut since_flush = 0u64;
         let brake_limit = Duration::from_secs_f64(self.cfg.run.brake_on_exit_s);
         let mut stopping: Option<(StopReason, Instant)> = None;
         let reason = loop {
@@ -381,7 +389,16 @@ impl LiveGuard {
                     &ticks,
                     pending_event.take(),
                 );
-                if let Err(e) = rec.write(&record) {
+                // Flushed about once a second, so a killed guard loses at most that much.
+                since_flush += 1;
+                let flush = since_flush >= flush_every;
+                if flush {
+                    since_flush = 0;
+                }
+                let written = rec
+                    .write(&record)
+                    .and_then(|()| if flush { rec.flush() } else { Ok(()) });
+                if let Err(e) = written {
                     tracing::error!(error = %e, "flight record write failed; recording stopped");
                     self.recorder = None;
                 }

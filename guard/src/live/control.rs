@@ -464,4 +464,74 @@ mod tests {
         assert_eq!(core.config().r_ac, 0.0);
         assert_eq!(core.delay_spec(), "constant:0.02");
     }
+
+    fn request_strategy() -> impl proptest::strategy::Strategy<Value = ControlRequest> {
+        use proptest::prelude::*;
+        let name = prop_oneof![
+            Just("first".to_string()),
+            Just("good_b".to_string()),
+            Just("good_c".to_string()),
+            Just("slow".to_string()),
+            Just("nan".to_string()),
+            Just("dead".to_string()),
+            Just("absent".to_string()),
+            ".{0,40}",
+        ];
+        let value = prop_oneof![
+            any::<f64>().prop_map(ParamValue::Float),
+            any::<i64>().prop_map(ParamValue::Int),
+            any::<bool>().prop_map(ParamValue::Bool),
+            ".{0,20}".prop_map(ParamValue::Text),
+            Just(ParamValue::Text("constant:0.03".into())),
+        ];
+        let key = prop_oneof![
+            Just("q_ac".to_string()),
+            Just("r_ac".to_string()),
+            Just("plan_b.q_ac".to_string()),
+            Just("delay".to_string()),
+            ".{0,12}",
+        ];
+        prop_oneof![
+            name.clone()
+                .prop_map(|name| ControlRequest::ActivatePolicy { name }),
+            proptest::option::of(name).prop_map(|name| ControlRequest::SetBackupPolicy { name }),
+            Just(ControlRequest::GetStatus),
+            (key, value).prop_map(|(key, value)| ControlRequest::SetParameter { key, value }),
+        ]
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 64, ..Default::default() })]
+        /// Any sequence of requests: no panic; the primary changes exactly when an
+        /// `ActivatePolicy` is answered `Done` (to the requested name), never otherwise; the
+        /// backup is never the primary; the core's configuration stays valid; every refusal
+        /// says why.
+        #[test]
+        fn any_request_sequence_keeps_the_guard_consistent(
+            requests in proptest::collection::vec(request_strategy(), 1..24)
+        ) {
+            let (mut core, mut fake, clock, state) = setup();
+            for r in requests {
+                let before = core.primary_name().to_owned();
+                let activate = match &r {
+                    ControlRequest::ActivatePolicy { name } => Some(name.clone()),
+                    _ => None,
+                };
+                let o = handle(r, &mut core, &mut fake, Some(&state), &clock, 2);
+                match (&o.reply, activate) {
+                    (ControlReply::Done, Some(name)) => proptest::prop_assert_eq!(core.primary_name(), name.as_str()),
+                    (_, _) => {
+                        if !matches!(o.reply, ControlReply::Done) {
+                            proptest::prop_assert_eq!(core.primary_name(), before.as_str());
+                        }
+                    }
+                }
+                if let ControlReply::Refused { reason } = &o.reply {
+                    proptest::prop_assert!(!reason.is_empty());
+                }
+                proptest::prop_assert!(core.backup_name() != Some(core.primary_name()));
+                proptest::prop_assert!(core.config().validate().is_ok());
+            }
+        }
+    }
 }

@@ -35,6 +35,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let modes = Mode::parse_list(&args.modes).context("--modes")?;
     let mut scenario = plant::scenario::Scenario::load(&args.scenario)
         .with_context(|| format!("loading scenario {}", args.scenario.display()))?;
     if let Some(seed) = args.seed {
@@ -45,7 +46,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(c) = args.constant_bound {
         setup.set_constant_bound_s(c)?;
     }
-    let modes = Mode::parse_list(&args.modes)?;
     let keep = Keep {
         traces: !args.no_files,
         csv: !args.no_files,

@@ -98,12 +98,9 @@ impl Mode {
         Mode::ALL
             .into_iter()
             .find(|m| m.name() == s)
-            .ok_or_else(|| SimError::Field {
-                field: "modes".into(),
-                reason: format!(
-                    "unknown mode {s:?} (known: {})",
-                    Mode::ALL.map(Mode::name).join(", ")
-                ),
+            .ok_or_else(|| SimError::UnknownMode {
+                name: s.to_string(),
+                known: Mode::ALL.map(Mode::name).join(", "),
             })
     }
 
@@ -117,10 +114,7 @@ impl Mode {
             }
         }
         if out.is_empty() {
-            return Err(SimError::Field {
-                field: "modes".into(),
-                reason: "no mode given".into(),
-            });
+            return Err(SimError::NoModes);
         }
         Ok(out)
     }
@@ -194,6 +188,10 @@ pub enum SimError {
     Settings(String),
     #[error("scenario field `{field}`: {reason}")]
     Field { field: String, reason: String },
+    #[error("unknown mode {name:?} (known: {known})")]
+    UnknownMode { name: String, known: String },
+    #[error("no mode given")]
+    NoModes,
     #[error("scenario field `compute_delay`: {0}")]
     Delay(#[from] DelayModelError),
     #[error("plant: {0}")]

@@ -103,6 +103,7 @@ pub fn table_rows(rows: &[ModeSummary]) -> String {
                     super::run::EndReason::Completed => f.kind,
                     super::run::EndReason::LossOfControl => "LoC",
                     super::run::EndReason::Crashed => "crash",
+                    super::run::EndReason::Stopped => "stopped",
                     super::run::EndReason::NonFinite => "NaN",
                 },
                 f.lap

@@ -72,8 +72,16 @@ pub enum EndReason {
     LossOfControl,
     /// Beyond a track bound by more than `runoff_m`.
     Crashed,
+    /// Standing still for [`STOPPED_FOR_NS`] (e.g. after the guard's minimum-risk stop): the
+    /// laps will never come.
+    Stopped,
     NonFinite,
 }
+
+/// A car below [`STOPPED_SPEED_MPS`] for this long has stopped for good.
+pub const STOPPED_FOR_NS: u64 = 5_000_000_000;
+/// Below this speed the car counts as standing still.
+pub const STOPPED_SPEED_MPS: f64 = 0.1;
 
 /// The first off-track or loss-of-control event.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -305,6 +313,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     let (mut est_sum, mut est_n, mut covered) = (0.0f64, 0u64, 0u64);
     let mut seq = 0u64;
     let mut first_failure = None;
+    let mut moving_ns = 0u64;
     let end;
 
     loop {
@@ -458,6 +467,12 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
             }
             if sc.is_done(now_ns as f64 * 1e-9, detector.laps()) {
                 end = EndReason::Completed;
+                break;
+            }
+            if truth.speed_mps > STOPPED_SPEED_MPS {
+                moving_ns = now_ns;
+            } else if now_ns - moving_ns >= STOPPED_FOR_NS {
+                end = EndReason::Stopped;
                 break;
             }
         }

@@ -15,11 +15,11 @@
 //!
 //! `cargo bench -p guard --bench live_ipc`
 
+mod common;
+
 use std::io::Read;
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use guard::clock::{secs_to_ns, Clock, MonotonicClock};
 use guard::core::{GuardConfig, GuardCore};
@@ -27,46 +27,20 @@ use guard::live::{IpcCommandSink, IpcPolicy};
 use guard::mlp_policy::MlpPolicy;
 use guard::policy::Policy;
 use guard::precompensator::{self, SinkError, TickTiming};
-use ipc_schema::transport::{DomainNode, Wake};
-use ipc_schema::{Domain, GuardMode, PolicyAction, VehicleState};
+use ipc_schema::transport::Wake;
+use ipc_schema::{Domain, GuardMode, VehicleState};
 use plant::track::Track;
-use policy_example::{DrivingPolicy, PolicyConfig};
 
 const SERVE_ENV: &str = "DG_LIVE_BENCH_SERVE";
 const WARM_UP: usize = 500;
 const SAMPLES: usize = 5_000;
-
-fn driving_policy() -> DrivingPolicy {
-    let track = Track::builtin("handling_track").expect("bundled track");
-    let cfg = PolicyConfig::builtin("mlp").expect("bundled policy config");
-    DrivingPolicy::builtin("mlp", track, cfg).expect("bundled weights")
-}
 
 /// The child: serve the MLP until stdin closes (the parent exited or is done).
 fn serve(spec: &str) {
     let (domain, wake) = spec.split_once(',').expect("domain,wake");
     let domain = Domain::new(domain).expect("domain");
     let wake: Wake = wake.parse().expect("wake");
-    let policy = driving_policy();
-    let node = DomainNode::new(&domain, "bench-policy").expect("node");
-    let server = node.policy_server("mlp", wake).expect("server");
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    std::thread::spawn(move || {
-        let _ = std::io::stdin().read_to_end(&mut Vec::new());
-        s.store(true, Ordering::SeqCst);
-    });
-    println!("ready");
-    server
-        .run(&stop, Duration::from_millis(50), |q| {
-            let a = policy.act(&q.state);
-            PolicyAction {
-                steering_rad: a.steering_rad,
-                accel_mps2: a.accel_mps2,
-                ..Default::default()
-            }
-        })
-        .expect("serve");
+    common::serve_policy(&domain, wake);
 }
 
 struct Server {
@@ -254,7 +228,7 @@ fn main() {
     for n in [8, 20] {
         let mut core = GuardCore::new(
             config(n),
-            Box::new(MlpPolicy::new("mlp", driving_policy())),
+            Box::new(MlpPolicy::new("mlp", common::driving_policy())),
             None,
         )
         .expect("core");

@@ -20,11 +20,10 @@
 //!
 //! `cargo bench -p guard --bench live_memory`
 
+mod common;
+
 use std::io::Read;
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::Duration;
 
 use guard::clock::{Clock, MonotonicClock, SimClock};
 use guard::core::{GuardConfig, GuardCore};
@@ -33,9 +32,8 @@ use guard::mlp_policy::MlpPolicy;
 use guard::precompensator::{self, SinkError, TickTiming};
 use guard::recorder::{CycleRecord, RecordHeader, Recorder};
 use ipc_schema::transport::{DomainNode, Wake};
-use ipc_schema::{ActuatorCommand, Domain, PolicyAction, VehicleState};
+use ipc_schema::{ActuatorCommand, Domain, VehicleState};
 use plant::track::Track;
-use policy_example::{DrivingPolicy, PolicyConfig};
 
 const SERVE_ENV: &str = "DG_LIVE_MEMORY_SERVE";
 const CYCLES: u64 = 100_000;
@@ -65,34 +63,9 @@ fn mb(b: u64) -> f64 {
     b as f64 / (1024.0 * 1024.0)
 }
 
-fn driving_policy() -> DrivingPolicy {
-    let track = Track::builtin("handling_track").expect("bundled track");
-    let cfg = PolicyConfig::builtin("mlp").expect("bundled policy config");
-    DrivingPolicy::builtin("mlp", track, cfg).expect("bundled weights")
-}
-
 fn serve(domain: &str) {
     let domain = Domain::new(domain).expect("domain");
-    let policy = driving_policy();
-    let node = DomainNode::new(&domain, "bench-policy").expect("node");
-    let server = node.policy_server("mlp", Wake::BusyPoll).expect("server");
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    std::thread::spawn(move || {
-        let _ = std::io::stdin().read_to_end(&mut Vec::new());
-        s.store(true, Ordering::SeqCst);
-    });
-    println!("ready");
-    server
-        .run(&stop, Duration::from_millis(50), |q| {
-            let a = policy.act(&q.state);
-            PolicyAction {
-                steering_rad: a.steering_rad,
-                accel_mps2: a.accel_mps2,
-                ..Default::default()
-            }
-        })
-        .expect("serve");
+    common::serve_policy(&domain, Wake::BusyPoll);
 }
 
 struct Server(Child);
@@ -194,7 +167,7 @@ fn in_process() -> Trace {
     let clock = SimClock::new(1_000_000_000);
     let mut core = GuardCore::new(
         config(),
-        Box::new(MlpPolicy::new("mlp", driving_policy())),
+        Box::new(MlpPolicy::new("mlp", common::driving_policy())),
         None,
     )
     .expect("core");

@@ -7,8 +7,13 @@
 //!   monotone-deque maximum used as a baseline (amortised O(1)) and a naive rescan of the window
 //!   (O(W)), the "window-based estimation" the paper contrasts INFLUENCE with.
 //! - `estimators/*`: one update of every estimator behind the trait (dynamic dispatch).
+//! - `conformal/history`: the conformal mixture after 30 / 300 / 3000 / 30000 earlier
+//!   observations (fixed-size windows: no growth with history); goal <= 200 ns median.
+//! - `conformal/load`: the same on one evaluation-family trace per load class (the tail
+//!   windows rebuild after load drops, so the cost depends on the load's shape).
 //!
-//! Inputs cycle through the bundled Gazebo trace, so branches see realistic data.
+//! Inputs cycle through the bundled Gazebo trace (or the family trace), so branches see
+//! realistic data.
 
 use std::collections::VecDeque;
 use std::hint::black_box;
@@ -109,6 +114,9 @@ fn bench_estimators(c: &mut Criterion) {
     for spec in [
         "influence",
         "calibrated:0.01",
+        "conformal:0.01",
+        "conformal:0.05",
+        "aci_quantile:0.01",
         "window_max:30",
         "ewma:3",
         "rfc6298",
@@ -130,6 +138,42 @@ fn bench_estimators(c: &mut Criterion) {
     g.finish();
 }
 
+fn bench_conformal(c: &mut Criterion) {
+    let trace = gazebo();
+    let mut g = c.benchmark_group("conformal");
+    for history in [30usize, 300, 3000, 30_000] {
+        g.bench_with_input(BenchmarkId::new("history", history), &history, |b, &h| {
+            let mut e = from_spec("conformal:0.01").unwrap();
+            for k in 0..h {
+                e.observe(trace[k % trace.len()]).unwrap();
+            }
+            let mut i = h % trace.len();
+            b.iter(|| {
+                e.observe(black_box(trace[i])).unwrap();
+                i = if i + 1 == trace.len() { 0 } else { i + 1 };
+                black_box(e.bound_s())
+            })
+        });
+    }
+    // The first member of each load class in the evaluation family (seed 1).
+    for member in plant::compute_delay::family(6, 1) {
+        let t = member.generate().expect("family trace");
+        g.bench_function(BenchmarkId::new("load", member.class), |b| {
+            let mut e = from_spec("conformal:0.01").unwrap();
+            for &x in &t {
+                e.observe(x).unwrap();
+            }
+            let mut i = 0;
+            b.iter(|| {
+                e.observe(black_box(t[i])).unwrap();
+                i = if i + 1 == t.len() { 0 } else { i + 1 };
+                black_box(e.bound_s())
+            })
+        });
+    }
+    g.finish();
+}
+
 fn config() -> Criterion {
     Criterion::default()
         .warm_up_time(Duration::from_millis(500))
@@ -140,6 +184,6 @@ fn config() -> Criterion {
 criterion_group! {
     name = benches;
     config = config();
-    targets = bench_influence, bench_windows, bench_estimators
+    targets = bench_influence, bench_windows, bench_estimators, bench_conformal
 }
 criterion_main!(benches);

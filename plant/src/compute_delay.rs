@@ -5,8 +5,10 @@
 //! - [`parse_trace`]: reads a logged computation-time trace (seconds) in the three formats the
 //!   project meets: one value per line, one comma-separated line, or whitespace/comma separated
 //!   columns (pick one with `column`). `#` starts a comment.
-//! - [`synthetic`]: seeded synthetic traces (stationary Gaussian, step change, linear drift,
-//!   lognormal heavy tail, periodic bursts) for evaluating estimators on known load shapes.
+//! - [`Synthetic`]: seeded synthetic traces (stationary Gaussian, step change, linear drift,
+//!   lognormal and Pareto heavy tails, periodic bursts, bimodal load, Markov-switching
+//!   throttling) for evaluating estimators on known load shapes, and [`family`]: a seeded
+//!   family of such traces with randomised parameters, the estimator evaluation's test set.
 //! - [`DelayModel`]: the serde enum a scenario TOML file uses to say how long each simulated guard
 //!   cycle computes; [`DelayModel::sampler`] turns it into a [`DelaySampler`] whose draws are a
 //!   pure function of the seed.
@@ -20,7 +22,7 @@ use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, LogNormal, Normal};
+use rand_distr::{Distribution, LogNormal, Normal, Pareto};
 use serde::{Deserialize, Serialize};
 
 /// A trace could not be parsed. Line numbers are 1-based, columns 0-based.
@@ -210,6 +212,28 @@ pub enum Synthetic {
         period: usize,
         burst_len: usize,
     },
+    /// Two load levels, drawn independently per sample: `high_s` with probability `p_high`,
+    /// else `low_s`, plus `N(0, std_s^2)` (e.g. a planner that sometimes takes a slow path).
+    Bimodal {
+        low_s: f64,
+        high_s: f64,
+        std_s: f64,
+        p_high: f64,
+    },
+    /// Pareto (power-law) tail: `min_s U^(-1/tail_index)`, `U` uniform on (0, 1]. The variance
+    /// is finite only for `tail_index > 2`, the mean only for `tail_index > 1`.
+    Pareto { min_s: f64, tail_index: f64 },
+    /// A two-state Markov chain, free and throttled (CPU frequency scaling, a co-located job):
+    /// free samples are `N(base_s, std_s^2)`, throttled ones `factor` times a free draw. The
+    /// chain starts free and leaves a state with probability `1 / mean_len` per sample, so the
+    /// sojourns are geometric with means `mean_free_len` and `mean_throttled_len` samples.
+    Throttled {
+        base_s: f64,
+        std_s: f64,
+        factor: f64,
+        mean_free_len: f64,
+        mean_throttled_len: f64,
+    },
 }
 
 /// Error for a synthetic-trace or delay-model specification; names the offending field.
@@ -218,7 +242,8 @@ pub enum SpecError {
     #[error("{field}: {reason}")]
     Invalid { field: &'static str, reason: String },
     #[error(
-        "unknown synthetic shape {0:?}; expected one of stationary, step, drift, lognormal, bursts"
+        "unknown synthetic shape {0:?}; expected one of stationary, step, drift, lognormal, \
+         bursts, bimodal, pareto, throttled"
     )]
     UnknownShape(String),
 }
@@ -245,7 +270,16 @@ fn check_pos(field: &'static str, v: f64) -> Result<(), SpecError> {
 
 impl Synthetic {
     /// Shape names, in the order the evaluation reports them.
-    pub const SHAPES: [&'static str; 5] = ["stationary", "step", "drift", "lognormal", "bursts"];
+    pub const SHAPES: [&'static str; 8] = [
+        "stationary",
+        "step",
+        "drift",
+        "lognormal",
+        "bursts",
+        "bimodal",
+        "pareto",
+        "throttled",
+    ];
 
     /// A default instance of a named shape, scaled around a 20 ms planning cycle, for a trace of
     /// `len` samples (the step sits at the middle).
@@ -277,6 +311,23 @@ impl Synthetic {
                 period: 100,
                 burst_len: 10,
             },
+            "bimodal" => Synthetic::Bimodal {
+                low_s: 0.020,
+                high_s: 0.035,
+                std_s: 0.002,
+                p_high: 0.2,
+            },
+            "pareto" => Synthetic::Pareto {
+                min_s: 0.015,
+                tail_index: 3.0,
+            },
+            "throttled" => Synthetic::Throttled {
+                base_s: 0.020,
+                std_s: 0.002,
+                factor: 1.8,
+                mean_free_len: 300.0,
+                mean_throttled_len: 100.0,
+            },
             other => return Err(SpecError::UnknownShape(other.to_string())),
         })
     }
@@ -289,6 +340,9 @@ impl Synthetic {
             Synthetic::Drift { .. } => "drift",
             Synthetic::Lognormal { .. } => "lognormal",
             Synthetic::Bursts { .. } => "bursts",
+            Synthetic::Bimodal { .. } => "bimodal",
+            Synthetic::Pareto { .. } => "pareto",
+            Synthetic::Throttled { .. } => "throttled",
         }
     }
 
@@ -346,6 +400,52 @@ impl Synthetic {
                 }
                 Ok(())
             }
+            Synthetic::Bimodal {
+                low_s,
+                high_s,
+                std_s,
+                p_high,
+            } => {
+                check_nonneg("low_s", low_s)?;
+                check_nonneg("high_s", high_s)?;
+                check_nonneg("std_s", std_s)?;
+                if !(0.0..=1.0).contains(&p_high) {
+                    return Err(SpecError::Invalid {
+                        field: "p_high",
+                        reason: format!("must be in [0, 1], got {p_high}"),
+                    });
+                }
+                Ok(())
+            }
+            Synthetic::Pareto { min_s, tail_index } => {
+                check_pos("min_s", min_s)?;
+                check_pos("tail_index", tail_index)
+            }
+            Synthetic::Throttled {
+                base_s,
+                std_s,
+                factor,
+                mean_free_len,
+                mean_throttled_len,
+            } => {
+                check_nonneg("base_s", base_s)?;
+                check_nonneg("std_s", std_s)?;
+                check_nonneg("factor", factor)?;
+                for (field, v) in [
+                    ("mean_free_len", mean_free_len),
+                    ("mean_throttled_len", mean_throttled_len),
+                ] {
+                    if !(v.is_finite() && v >= 1.0) {
+                        return Err(SpecError::Invalid {
+                            field,
+                            reason: format!(
+                                "a mean sojourn in samples must be finite and >= 1, got {v}"
+                            ),
+                        });
+                    }
+                }
+                Ok(())
+            }
         }
     }
 
@@ -387,6 +487,30 @@ impl Synthetic {
                     base_s
                 }
             }
+            // The regime of the two random shapes is drawn, so this is their stationary mean.
+            Synthetic::Bimodal {
+                low_s,
+                high_s,
+                p_high,
+                ..
+            } => low_s + p_high * (high_s - low_s),
+            Synthetic::Pareto { min_s, tail_index } => {
+                if tail_index > 1.0 {
+                    tail_index * min_s / (tail_index - 1.0)
+                } else {
+                    f64::INFINITY
+                }
+            }
+            Synthetic::Throttled {
+                base_s,
+                factor,
+                mean_free_len,
+                mean_throttled_len,
+                ..
+            } => {
+                let throttled = mean_throttled_len / (mean_free_len + mean_throttled_len);
+                base_s * (1.0 + throttled * (factor - 1.0))
+            }
         }
     }
 
@@ -406,6 +530,50 @@ impl Synthetic {
                 let d = LogNormal::new(median_s.ln(), sigma).map_err(|_| bad("sigma"))?;
                 for _ in 0..len {
                     out.push(d.sample(&mut rng));
+                }
+            }
+            Synthetic::Pareto { min_s, tail_index } => {
+                let d = Pareto::new(min_s, tail_index).map_err(|_| bad("tail_index"))?;
+                for _ in 0..len {
+                    out.push(d.sample(&mut rng));
+                }
+            }
+            Synthetic::Bimodal {
+                low_s,
+                high_s,
+                std_s,
+                p_high,
+            } => {
+                let noise = Normal::new(0.0, std_s).map_err(|_| bad("std_s"))?;
+                for _ in 0..len {
+                    let level = if rng.random::<f64>() < p_high {
+                        high_s
+                    } else {
+                        low_s
+                    };
+                    out.push((level + noise.sample(&mut rng)).max(0.0));
+                }
+            }
+            Synthetic::Throttled {
+                base_s,
+                std_s,
+                factor,
+                mean_free_len,
+                mean_throttled_len,
+            } => {
+                let noise = Normal::new(0.0, std_s).map_err(|_| bad("std_s"))?;
+                let mut throttled = false;
+                for _ in 0..len {
+                    let v = (base_s + noise.sample(&mut rng)).max(0.0);
+                    out.push(if throttled { factor * v } else { v });
+                    let leave = if throttled {
+                        mean_throttled_len
+                    } else {
+                        mean_free_len
+                    };
+                    if rng.random::<f64>() < 1.0 / leave {
+                        throttled = !throttled;
+                    }
                 }
             }
             Synthetic::Stationary { std_s, .. }
@@ -453,7 +621,188 @@ impl fmt::Display for Synthetic {
                 f,
                 "bursts {base_s} s with {burst_len} of every {period} samples at {burst_s} s, std {std_s} s"
             ),
+            Synthetic::Bimodal {
+                low_s,
+                high_s,
+                std_s,
+                p_high,
+            } => write!(
+                f,
+                "bimodal {low_s} s or (p {p_high}) {high_s} s, std {std_s} s"
+            ),
+            Synthetic::Pareto { min_s, tail_index } => {
+                write!(f, "pareto min {min_s} s, tail index {tail_index}")
+            }
+            Synthetic::Throttled {
+                base_s,
+                std_s,
+                factor,
+                mean_free_len,
+                mean_throttled_len,
+            } => write!(
+                f,
+                "throttled N({base_s} s, ({std_s} s)^2), x{factor} for sojourns of mean \
+                 {mean_throttled_len} samples between free ones of mean {mean_free_len}"
+            ),
         }
+    }
+}
+
+/// The load classes of [`family`], in the order its members cycle through them.
+pub const FAMILY_CLASSES: [&str; 6] = [
+    "stationary",
+    "drifting",
+    "bursty",
+    "bimodal",
+    "heavy_tailed",
+    "throttled",
+];
+
+/// The family [`family`] builds when none is asked for: its size and seed.
+pub const DEFAULT_FAMILY_SIZE: usize = 240;
+pub const DEFAULT_FAMILY_SEED: u64 = 1;
+
+/// One trace of the evaluation family: a synthetic load with drawn parameters, its length and
+/// the seed of its samples.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FamilyMember {
+    /// Position in the family (0-based).
+    pub index: usize,
+    /// One of [`FAMILY_CLASSES`].
+    pub class: &'static str,
+    pub spec: Synthetic,
+    pub len: usize,
+    /// Seed of the sample stream ([`Synthetic::generate`]).
+    pub seed: u64,
+}
+
+impl FamilyMember {
+    /// `class-index`, e.g. `bursty-002`.
+    pub fn name(&self) -> String {
+        format!("{}-{:03}", self.class, self.index)
+    }
+
+    /// The trace's samples (s).
+    pub fn generate(&self) -> Result<Vec<f64>, SpecError> {
+        self.spec.generate(self.len, self.seed)
+    }
+}
+
+/// SplitMix64 (Steele, Lea & Flood 2014): decorrelates the per-member seeds drawn from one
+/// family seed, so member `i` does not depend on how many members are asked for.
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A seeded family of `count` synthetic traces for evaluating estimators: member `i` has class
+/// `FAMILY_CLASSES[i % 6]` and parameters drawn from its own stream, so the first `k` members
+/// of a family are the same whatever `count` is (a CI subset is a prefix).
+///
+/// Every member: length log-uniform in 500-5000 samples, base level log-uniform in 5-60 ms,
+/// noise standard deviation 3-15 % of it. Per class:
+///
+/// - `stationary`: i.i.d. Gaussian;
+/// - `drifting`: even members a linear drift to 0.4-2.5 times the start level, odd members a
+///   step to 1.3-2 times (up or down, at 20-80 % of the trace);
+/// - `bursty`: even members periodic bursts (period 20-300 samples, up to a fifth of it at
+///   1.5-3 times the base), odd members random bursts (throttling at 1.5-3 times with mean
+///   sojourns of 2-15 samples between free stretches of 30-300);
+/// - `bimodal`: i.i.d. two-level load, the upper level 1.4-3 times the lower, with probability
+///   0.05-0.5;
+/// - `heavy_tailed`: even members lognormal (sigma 0.15-0.6), odd members Pareto (tail index 2.1-4);
+/// - `throttled`: Markov-switching slowdown by 1.3-2.5 times, mean sojourns 50-1000 samples
+///   throttled and 100-2000 free.
+pub fn family(count: usize, seed: u64) -> Vec<FamilyMember> {
+    (0..count).map(|i| family_member(i, seed)).collect()
+}
+
+/// Member `index` of the family of seed `seed` (see [`family`]).
+pub fn family_member(index: usize, seed: u64) -> FamilyMember {
+    let stream = splitmix64(splitmix64(seed) ^ index as u64);
+    let mut rng = ChaCha8Rng::seed_from_u64(stream);
+    let log_uniform = |rng: &mut ChaCha8Rng, lo: f64, hi: f64| -> f64 {
+        (lo.ln() + rng.random::<f64>() * (hi / lo).ln()).exp()
+    };
+    let uniform = |rng: &mut ChaCha8Rng, lo: f64, hi: f64| -> f64 { rng.random_range(lo..hi) };
+    let len = log_uniform(&mut rng, 500.0, 5000.0).round() as usize;
+    let level = log_uniform(&mut rng, 0.005, 0.060);
+    let std_s = level * uniform(&mut rng, 0.03, 0.15);
+    let class = FAMILY_CLASSES[index % FAMILY_CLASSES.len()];
+    let even = (index / FAMILY_CLASSES.len()) % 2 == 0;
+    let up_or_down = |rng: &mut ChaCha8Rng, f: f64| if rng.random::<bool>() { f } else { 1.0 / f };
+    let spec = match class {
+        "stationary" => Synthetic::Stationary {
+            mean_s: level,
+            std_s,
+        },
+        "drifting" if even => {
+            let f = log_uniform(&mut rng, 0.4, 2.5);
+            Synthetic::Drift {
+                start_s: level,
+                end_s: level * f,
+                std_s,
+            }
+        }
+        "drifting" => {
+            let f = uniform(&mut rng, 1.3, 2.0);
+            let f = up_or_down(&mut rng, f);
+            let at = (len as f64 * uniform(&mut rng, 0.2, 0.8)) as usize;
+            Synthetic::Step {
+                before_s: level,
+                after_s: level * f,
+                std_s,
+                at,
+            }
+        }
+        "bursty" if even => {
+            let period = rng.random_range(20..=300usize);
+            let burst_len = rng.random_range(1..=(period / 5).max(1));
+            Synthetic::Bursts {
+                base_s: level,
+                burst_s: level * uniform(&mut rng, 1.5, 3.0),
+                std_s,
+                period,
+                burst_len,
+            }
+        }
+        "bursty" => Synthetic::Throttled {
+            base_s: level,
+            std_s,
+            factor: uniform(&mut rng, 1.5, 3.0),
+            mean_free_len: uniform(&mut rng, 30.0, 300.0),
+            mean_throttled_len: uniform(&mut rng, 2.0, 15.0),
+        },
+        "bimodal" => Synthetic::Bimodal {
+            low_s: level,
+            high_s: level * uniform(&mut rng, 1.4, 3.0),
+            std_s,
+            p_high: uniform(&mut rng, 0.05, 0.5),
+        },
+        "heavy_tailed" if even => Synthetic::Lognormal {
+            median_s: level,
+            sigma: uniform(&mut rng, 0.15, 0.6),
+        },
+        "heavy_tailed" => Synthetic::Pareto {
+            min_s: level,
+            tail_index: uniform(&mut rng, 2.1, 4.0),
+        },
+        _ => Synthetic::Throttled {
+            base_s: level,
+            std_s,
+            factor: uniform(&mut rng, 1.3, 2.5),
+            mean_free_len: uniform(&mut rng, 100.0, 2000.0),
+            mean_throttled_len: uniform(&mut rng, 50.0, 1000.0),
+        },
+    };
+    FamilyMember {
+        index,
+        class,
+        spec,
+        len,
+        seed: rng.random(),
     }
 }
 

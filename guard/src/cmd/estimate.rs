@@ -1,9 +1,17 @@
-//! `guard estimate`: score every estimator on one computation-time trace.
+//! `guard estimate`: score every estimator on one computation-time trace, on the evaluation
+//! family, or in the closed loop.
 //!
 //! Each estimator states its bound before each sample and then observes it; coverage, mean and
 //! p95 margin (bound - measured) and misses are reported per estimator (see
 //! `guard::estimators::evaluate`). `--json` prints one JSON object, estimators keyed by name;
 //! otherwise a table is printed and a PNG plot of measured values and bounds is written.
+//!
+//! `--family` runs the comparison of `guard::estimators::family` (every estimator at 1 % and
+//! 5 % on the seeded trace family and the authors' logs: the tables of docs/influence.md);
+//! `--sim SCENARIO` runs each estimator as the guard's bound in `guard sim`'s closed loop.
+
+mod closed_loop;
+mod family;
 
 use std::path::{Path, PathBuf};
 
@@ -14,7 +22,7 @@ use plotters::prelude::*;
 use serde_json::json;
 
 #[derive(Debug, clap::Args)]
-#[command(group(clap::ArgGroup::new("source").required(true).args(["trace", "builtin", "synthetic"])))]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["trace", "builtin", "synthetic", "family", "sim"])))]
 pub struct Args {
     /// Trace file in seconds: one value per line, one comma-separated line, or columns.
     #[arg(long)]
@@ -25,17 +33,34 @@ pub struct Args {
     /// A trace bundled in the binary (gazebo_mpc_times, gazebo_mpc_measured, carla_mpc_measured).
     #[arg(long)]
     pub builtin: Option<String>,
-    /// A seeded synthetic trace: stationary, step, drift, lognormal or bursts.
+    /// A seeded synthetic trace: stationary, step, drift, lognormal, bursts, bimodal, pareto or
+    /// throttled.
     #[arg(long)]
     pub synthetic: Option<String>,
+    /// The family comparison: every estimator at 1 % and 5 % on `--count` generated traces of
+    /// `--family-seed` and the bundled real traces (Markdown tables; `--json`; `--plot`).
+    #[arg(long)]
+    pub family: bool,
+    /// Traces generated for `--family`.
+    #[arg(long, default_value_t = plant::compute_delay::DEFAULT_FAMILY_SIZE)]
+    pub count: usize,
+    /// Seed of the `--family` traces.
+    #[arg(long, default_value_t = plant::compute_delay::DEFAULT_FAMILY_SEED)]
+    pub family_seed: u64,
+    /// The closed-loop comparison: each estimator (`-e`, default a lineup) as the guard's
+    /// bound in `guard sim` on this scenario (Markdown table or `--json`).
+    #[arg(long, value_name = "SCENARIO")]
+    pub sim: Option<PathBuf>,
     /// Length of the synthetic trace.
     #[arg(long, default_value_t = 2000)]
     pub len: usize,
-    /// Seed of the synthetic trace.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
+    /// Seed of the synthetic trace (with `--sim`: overrides the scenario's seed if given).
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Estimator spec (repeatable), e.g. `-e influence -e calibrated:0.01 -e window_max:30`.
-    /// Default: the full lineup. `constant_max` is the trace maximum (hindsight).
+    /// Default: the full lineup. `constant_max` is the trace maximum (hindsight). With
+    /// `--family`: the candidates compared against the baselines (default `conformal:{alpha}`;
+    /// `{alpha}` is replaced by each target).
     #[arg(short = 'e', long = "estimator")]
     pub estimators: Vec<String>,
     /// Print one JSON object instead of the table (no plot).
@@ -58,8 +83,8 @@ pub struct Args {
 /// Estimators drawn by default, when they are in the lineup.
 const DEFAULT_PLOT: [&str; 6] = [
     "influence",
-    "influence_innovation",
     "calibrated:0.01",
+    "conformal:0.01",
     "rfc6298",
     "window_max:30",
     "p2:0.99",
@@ -109,15 +134,42 @@ fn load(args: &Args) -> anyhow::Result<Trace> {
     }
     let shape = args.synthetic.as_deref().unwrap_or_default();
     let spec = Synthetic::default_for(shape, args.len)?;
-    let values = spec.generate(args.len, args.seed)?;
+    let seed = args.seed.unwrap_or(1);
+    let values = spec.generate(args.len, seed)?;
     Ok(Trace {
-        label: format!("{shape}-seed{}", args.seed),
-        source: format!("synthetic {spec}, seed {}", args.seed),
+        label: format!("{shape}-seed{seed}"),
+        source: format!("synthetic {spec}, seed {seed}"),
         values,
     })
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.family {
+        let plot = (!args.no_plot).then(|| {
+            args.plot
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("out/estimate-family.png"))
+        });
+        return family::run(
+            args.count,
+            args.family_seed,
+            args.json,
+            plot.as_deref(),
+            &[0.01, 0.05],
+            &args.estimators,
+        );
+    }
+    if let Some(scenario) = &args.sim {
+        let specs: Vec<String> = if args.estimators.is_empty() {
+            closed_loop::DEFAULT_SIM_LINEUP
+                .iter()
+                .map(|s| s.to_string())
+                .collect()
+        } else {
+            args.estimators.clone()
+        };
+        return closed_loop::run(scenario, &specs, args.seed, args.json);
+    }
     let trace = load(&args)?;
     anyhow::ensure!(
         trace.values.len() >= 2,

@@ -191,6 +191,7 @@ impl DelayEstimator for Calibrated {
             multiplier: Some(self.beta()),
             observations: self.filter.observations(),
             influence: Some(self.filter.snapshot()),
+            expert: None,
         }
     }
 

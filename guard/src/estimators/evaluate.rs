@@ -10,12 +10,16 @@ use super::{constant::Constant, from_spec, DelayEstimator, EstimateError, Intern
 
 /// The estimators `guard estimate` compares by default. `constant_max` is the trace maximum, a
 /// hindsight oracle no online estimator can know.
-pub const DEFAULT_LINEUP: [&str; 12] = [
+pub const DEFAULT_LINEUP: [&str; 16] = [
     "influence",
     "influence_variance",
     "influence_innovation",
     "calibrated:0.01",
     "calibrated:0.05",
+    "conformal:0.01",
+    "conformal:0.05",
+    "aci_quantile:0.01",
+    "aci_quantile:0.05",
     "constant:0.2",
     "constant_max",
     "window_max:30",

@@ -91,6 +91,7 @@ impl DelayEstimator for Ewma {
             multiplier: Some(self.k),
             observations: self.observations,
             influence: None,
+            expert: None,
         }
     }
 

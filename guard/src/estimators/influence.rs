@@ -73,6 +73,7 @@ impl DelayEstimator for InfluenceEstimator {
             multiplier: Some(self.filter.params().beta),
             observations: self.filter.observations(),
             influence: Some(self.filter.snapshot()),
+            expert: None,
         }
     }
 

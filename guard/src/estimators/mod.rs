@@ -12,6 +12,8 @@
 //! | `influence[:key=value,...]` | INFLUENCE, `x + beta sqrt(p)` (keys: `beta`, `n_q`, `n_r`, `n_theta`, `epsilon`, `f_max`, `prior`) |
 //! | `influence_variance[:...]` | INFLUENCE with the paper's literal `x + beta p` |
 //! | `calibrated:<alpha>[,eta=..,beta0=..,...]` | INFLUENCE with an online-calibrated multiplier ([`calibrated`]) |
+//! | `conformal:<alpha>[,eta=..,window=..,level_window=..,memory=..]` | conformal mixture of three experts with an adaptive-conformal correction, target miss rate `alpha` ([`conformal`]) |
+//! | `aci_quantile:<alpha>[,window=..,gamma=..]` | Gibbs & Candès ACI on a rolling window quantile (baseline, [`aci_quantile`]) |
 //! | `constant:<seconds>` | a fixed bound |
 //! | `window_max:<W>` | maximum of the last `W` samples |
 //! | `ewma:<k>[,weight=..]` | EWMA mean + `k` EWMA standard deviations |
@@ -22,13 +24,17 @@
 //! [`DEFAULT_PRIOR_BOUND_S`]). All estimators reject a non-finite or negative observation with
 //! an error and leave their state unchanged; none allocates per update.
 
+pub mod aci_quantile;
 pub mod calibrated;
+pub mod conformal;
 pub mod constant;
 pub mod evaluate;
 pub mod ewma;
+pub mod family;
 pub mod influence;
 pub mod p2;
 pub mod rfc6298;
+pub mod tail_window;
 pub mod window_max;
 
 use serde::Serialize;
@@ -68,6 +74,8 @@ pub struct Internals {
     pub observations: u64,
     /// INFLUENCE filter internals (prediction, p prior, q, r, gamma...).
     pub influence: Option<InfluenceSnapshot>,
+    /// The expert whose bound is used (`conformal`: `level`, `influence` or `last`).
+    pub expert: Option<&'static str>,
 }
 
 /// A local upper bound on the next computation time, updated one measurement at a time.
@@ -201,11 +209,13 @@ impl<'a> SpecArgs<'a> {
 }
 
 /// The spec names [`from_spec`] understands.
-pub const SPEC_NAMES: [&str; 9] = [
+pub const SPEC_NAMES: [&str; 11] = [
     "influence",
     "influence_variance",
     "influence_innovation",
     "calibrated",
+    "conformal",
+    "aci_quantile",
     "constant",
     "window_max",
     "ewma",
@@ -254,6 +264,42 @@ pub fn from_spec(spec: &str) -> Result<Box<dyn DelayEstimator + Send>, EstimateE
                 filter,
             };
             Box::new(calibrated::Calibrated::new(p)?)
+        }
+        "conformal" => {
+            let d = conformal::ConformalParams::default();
+            let p = conformal::ConformalParams {
+                alpha: a.required("alpha")?,
+                eta: a.key("eta")?.unwrap_or(d.eta),
+                window: a.key("window")?.unwrap_or(d.window),
+                level_window: a.key("level_window")?.unwrap_or(d.level_window),
+                memory: a.key("memory")?.unwrap_or(d.memory),
+                prior_bound_s: a.prior()?,
+                experts: match a.key_str("experts") {
+                    None => d.experts,
+                    Some(list) => {
+                        let mut on = [false; conformal::N_EXPERTS];
+                        for name in list.split('+').map(str::trim) {
+                            let k = conformal::EXPERTS.iter().position(|e| *e == name);
+                            let Some(k) = k else {
+                                return Err(a.err(format!(
+                                    "experts: unknown expert {name:?}; expected a `+` list of {}",
+                                    conformal::EXPERTS.join(", ")
+                                )));
+                            };
+                            on[k] = true;
+                        }
+                        on
+                    }
+                },
+            };
+            Box::new(conformal::Conformal::new(p)?)
+        }
+        "aci_quantile" => {
+            let alpha: f64 = a.required("alpha")?;
+            let window = a.key("window")?.unwrap_or(200);
+            let gamma = a.key("gamma")?.unwrap_or(0.005);
+            let prior = a.prior()?;
+            Box::new(aci_quantile::AciQuantile::new(alpha, window, gamma, prior)?)
         }
         "constant" => {
             let s: f64 = a.required("seconds")?;
@@ -327,6 +373,20 @@ mod tests {
             ("influence_variance", "influence_variance"),
             ("influence:beta=3", "influence:beta=3"),
             ("calibrated:0.01", "calibrated:0.01"),
+            ("conformal:0.01", "conformal:0.01"),
+            (
+                "conformal:0.05,eta=0.2,window=128",
+                "conformal:0.05,eta=0.2,window=128",
+            ),
+            (
+                "conformal:0.05,experts=level+last",
+                "conformal:0.05,experts=level+last",
+            ),
+            ("aci_quantile:0.01", "aci_quantile:0.01"),
+            (
+                "aci_quantile:0.05,window=100",
+                "aci_quantile:0.05,window=100",
+            ),
             ("constant:0.2", "constant:0.2"),
             ("window_max:30", "window_max:30"),
             ("ewma:3", "ewma:3"),
@@ -356,6 +416,12 @@ mod tests {
         assert!(msg("influence:5").contains("unexpected argument"));
         assert!(msg("calibrated:1.5").contains("alpha"));
         assert!(msg("calibrated:0.01,eta=0").contains("eta"));
+        assert!(msg("conformal").contains("missing alpha"));
+        assert!(msg("conformal:0.7").contains("alpha"));
+        assert!(msg("conformal:0.01,window=2").contains("window"));
+        assert!(msg("conformal:0.01,beta=3").contains("unknown option \"beta\""));
+        assert!(msg("conformal:0.01,experts=level+kalman").contains("kalman"));
+        assert!(msg("aci_quantile:0.01,gamma=-1").contains("gamma"));
         assert!(msg("p2:1").contains("quantile"));
         assert!(msg("constant:-1").contains("seconds"));
         assert!(msg("rfc6298:prior=-1").contains("prior"));
@@ -368,6 +434,8 @@ mod tests {
             "influence",
             "influence_variance",
             "calibrated:0.05",
+            "conformal:0.05",
+            "aci_quantile:0.05",
             "constant:0.2",
             "window_max:4",
             "ewma:3",

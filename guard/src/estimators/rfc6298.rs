@@ -73,6 +73,7 @@ impl DelayEstimator for Rfc6298 {
             multiplier: Some(K),
             observations: self.observations,
             influence: None,
+            expert: None,
         }
     }
 

@@ -140,7 +140,7 @@ impl ModelConfig {
 /// dt_s = 0.04                    # planning period and slot length (authors: 0.04 s)
 /// horizon = 8                    # N (authors: 8; up to 64)
 /// plan = "b"                     # "b" | "passthrough"
-/// delay = "influence"            # estimator spec (see guard::estimators) or "none"
+/// delay = "conformal:0.01"       # estimator spec (see guard::estimators) or "none"
 /// t_a_s = 0.0                    # actuator command-processing delay t_a
 /// q_ac = 5.0                     # Eq. (5) tracking weight (authors: 5)
 /// r_ac = 0.001                   # Eq. (5) effort weight (authors: 0)
@@ -196,7 +196,7 @@ impl Default for GuardConfig {
             dt_s: 0.04,
             horizon: 8,
             plan: PlanMode::PlanB,
-            delay: "influence".into(),
+            delay: crate::estimators::DEFAULT_SPEC.into(),
             t_a_s: 0.0,
             q_ac: 5.0,
             r_ac: 1e-3,

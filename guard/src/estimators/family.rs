@@ -136,6 +136,12 @@ pub struct Summary {
     pub wins: usize,
     /// Of those, traces where no other baseline reached its coverage.
     pub unmatched: usize,
+    /// [`Summary::wins`] with the ACI rolling quantile left out of the comparators: against
+    /// DESIGN.md's baselines, INFLUENCE and the calibrated mode only.
+    pub wins_without_aci: usize,
+    /// Per other baseline: traces where this estimator needs no more margin than it, or it
+    /// does not reach this estimator's coverage (capped at the target).
+    pub head_to_head: Vec<(String, usize)>,
     /// Median and 90th percentile of the margin ratio (traces with a ratio).
     pub median_ratio: f64,
     pub p90_ratio: f64,
@@ -190,6 +196,26 @@ pub fn evaluate_with(
         let mut long_sorted = long.clone();
         let mut margins: Vec<f64> = cells.iter().map(|(_, c)| c.score.mean_margin_s).collect();
         let mut ratios: Vec<f64> = cells.iter().filter_map(|(_, c)| c.margin_ratio).collect();
+        let target = 1.0 - alpha;
+        let as_good = |r: &TraceResult, j: usize| {
+            let (me, other) = (&r.cells[i].score, &r.cells[j].score);
+            other.coverage < me.coverage.min(target) || me.mean_margin_s <= other.mean_margin_s
+        };
+        let head_to_head = (0..base.len())
+            .filter(|&j| j != i)
+            .map(|j| {
+                let n = results.iter().filter(|r| as_good(r, j)).count();
+                (base[j].clone(), n)
+            })
+            .collect();
+        let wins_without_aci = results
+            .iter()
+            .filter(|r| {
+                (0..base.len())
+                    .filter(|&j| j != i && !base[j].starts_with("aci_quantile"))
+                    .all(|j| as_good(r, j))
+            })
+            .count();
         summaries.push(Summary {
             estimator: name.clone(),
             candidate: i >= base.len(),
@@ -204,6 +230,8 @@ pub fn evaluate_with(
                 .iter()
                 .filter(|(_, c)| c.margin_ratio.is_none())
                 .count(),
+            wins_without_aci,
+            head_to_head,
             median_ratio: quantile(&mut ratios.clone(), 0.5),
             p90_ratio: quantile(&mut ratios, 0.9),
         });

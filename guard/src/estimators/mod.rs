@@ -42,6 +42,13 @@ use serde::Serialize;
 pub use crate::influence::ObservationError;
 use crate::influence::{InfluenceParams, InfluenceSnapshot, ParamError, Spread};
 
+/// The estimator the guard ships with (`GuardConfig::default().delay`, guard/config/default.toml):
+/// the conformal mixture at a 1 % target miss rate. It keeps its stated coverage on runs of any
+/// length, where the paper's `influence` bound decays (72 % after 200 000 samples), and spends
+/// less margin than the calibrated mode on 242 of the 243 evaluation traces (docs/influence.md,
+/// "The shipped default").
+pub const DEFAULT_SPEC: &str = "conformal:0.01";
+
 /// The bound every estimator reports before its first observation (s): the constant worst case
 /// of the paper's Exp B.
 pub const DEFAULT_PRIOR_BOUND_S: f64 = 0.2;

@@ -419,7 +419,7 @@ mod tests {
         assert_eq!(s.backup_policy, None);
         assert_eq!(s.mode, GuardMode::Primary);
         assert_eq!(s.cycles, 0);
-        assert_eq!(s.estimator, "influence");
+        assert_eq!(s.estimator, crate::estimators::DEFAULT_SPEC);
         assert!(o.event.is_none());
     }
 

@@ -68,7 +68,7 @@ fn ratio(x: f64) -> String {
 
 fn summary_row(s: &Summary) -> String {
     format!(
-        "| `{}` | {}/{} | {} | {} | {:.2} | {}/{} ({}) | {} | {} |",
+        "| `{}` | {}/{} | {} | {} | {:.2} | {}/{} ({}) | {}/{} | {} | {} |",
         s.estimator,
         s.within_one_point,
         s.long_traces,
@@ -78,6 +78,8 @@ fn summary_row(s: &Summary) -> String {
         s.wins,
         s.traces,
         s.unmatched,
+        s.wins_without_aci,
+        s.traces,
         ratio(s.median_ratio),
         ratio(s.p90_ratio),
     )
@@ -93,13 +95,30 @@ fn print_report(r: &Report) {
     println!(
         "| estimator | within 1 pp (traces >= {MIN_SAMPLES_FOR_COVERAGE}) | worst coverage error pp | \
          median coverage error pp | median mean margin ms | no more margin than the best other \
-         baseline (none reaching) | median margin ratio | p90 margin ratio |"
+         baseline (none reaching) | same, `aci_quantile` left out | median margin ratio | p90 \
+         margin ratio |"
     );
-    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
+    println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");
     for s in &r.summaries {
         println!("{}", summary_row(s));
     }
     println!();
+
+    // Head to head, for the candidates.
+    for s in r.summaries.iter().filter(|s| s.candidate) {
+        let row: Vec<String> = s
+            .head_to_head
+            .iter()
+            .map(|(n, k)| format!("`{n}` {k}"))
+            .collect();
+        println!(
+            "`{}` head to head (traces, of {}, where it needs no more margin than the baseline or \
+             the baseline does not reach its coverage): {}.\n",
+            s.estimator,
+            s.traces,
+            row.join(", ")
+        );
+    }
 
     // Per class, for the candidates.
     for (ci, s) in r.summaries.iter().enumerate().filter(|(_, s)| s.candidate) {

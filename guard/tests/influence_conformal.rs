@@ -15,6 +15,7 @@ fn conformal_meets_its_target_within_one_point_on_the_ci_subset() {
     let mut checked = 0;
     for alpha in [0.01, 0.05] {
         let mut worst: f64 = 0.0;
+        let mut largest_s: (f64, String) = (0.0, String::new());
         for t in traces
             .iter()
             .filter(|t| t.values.len() >= MIN_SAMPLES_FOR_COVERAGE)
@@ -30,6 +31,9 @@ fn conformal_meets_its_target_within_one_point_on_the_ci_subset() {
             if (rate - alpha).abs() > 0.01 {
                 failures.push(format!("{} alpha {alpha}: miss rate {rate:.4}", t.name));
             }
+            if c.max_normalised_exceedance() > largest_s.0 {
+                largest_s = (c.max_normalised_exceedance(), t.name.clone());
+            }
             // The deterministic guarantee, with the run's own S_T.
             assert!(
                 rate <= c.miss_rate_bound(),
@@ -39,7 +43,10 @@ fn conformal_meets_its_target_within_one_point_on_the_ci_subset() {
             );
             checked += 1;
         }
-        println!("alpha {alpha}: worst |miss rate - alpha| {worst:.4}");
+        println!(
+            "alpha {alpha}: worst |miss rate - alpha| {worst:.4}; largest S_T {:.1} ({})",
+            largest_s.0, largest_s.1
+        );
     }
     assert_eq!(
         checked,
@@ -49,9 +56,10 @@ fn conformal_meets_its_target_within_one_point_on_the_ci_subset() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
-/// On the same subset, the comparison the docs report: how often the mixture needs no more
-/// margin than the best other baseline that reaches its coverage (a hindsight choice per
-/// trace). The thresholds are the figures docs/influence.md states for this subset.
+/// On the same subset, the mixture spends less margin than the calibrated mode it improves on,
+/// on at least 90 % of the traces (docs/influence.md: 242 and 240 of the 243 traces of the
+/// full family; 63/63 and 62/63 on this subset). Also prints how often it needs no more margin
+/// than the best other baseline reaching its coverage (a hindsight choice per trace).
 #[test]
 fn conformal_is_tighter_than_the_calibrated_mode_on_most_of_the_ci_subset() {
     let traces = family::traces(60, plant::compute_delay::DEFAULT_FAMILY_SEED).unwrap();

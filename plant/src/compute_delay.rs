@@ -731,7 +731,7 @@ pub fn family_member(index: usize, seed: u64) -> FamilyMember {
     let level = log_uniform(&mut rng, 0.005, 0.060);
     let std_s = level * uniform(&mut rng, 0.03, 0.15);
     let class = FAMILY_CLASSES[index % FAMILY_CLASSES.len()];
-    let even = (index / FAMILY_CLASSES.len()) % 2 == 0;
+    let even = (index / FAMILY_CLASSES.len()) & 1 == 0;
     let up_or_down = |rng: &mut ChaCha8Rng, f: f64| if rng.random::<bool>() { f } else { 1.0 / f };
     let spec = match class {
         "stationary" => Synthetic::Stationary {

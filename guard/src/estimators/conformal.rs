@@ -56,8 +56,10 @@
 //! miss rate over T samples <= alpha + (S_T + 2 eta) / (eta T)
 //! ```
 //!
-//! with no distributional assumption (adversarial sequences included): the same finite-sample
-//! guarantee as the `calibrated` mode, with its step size `eta` and its normalised score `S`.
+//! with no distributional assumption (adversarial sequences included): the form of the
+//! `calibrated` mode's finite-sample guarantee, with a constant linear in the normalised score
+//! `S_T` where the calibrated mode's (a log-multiplier update) is logarithmic in it: on bursty
+//! load `S_T` reaches about 55, so the bound is loose below tens of thousands of samples.
 //! The lower side (over-coverage) has the matching form with the largest normalised margin. The
 //! experts and the choice only decide *how much margin* the bound spends; the miss rate is held
 //! by the correction alone, whatever they do. What the guarantee does not give: the rate is
@@ -169,7 +171,9 @@ impl ConformalParams {
     /// rarely force a rebuild.
     fn tail_window(&self, w: usize) -> TailWindow {
         let need = ((self.alpha * (w as f64 + 1.0)).floor() as usize + 2).min(w);
-        let cap = (2 * need + 16).min(w);
+        // Slack: after a load drop the largest values expire one per sample and `top` is
+        // rebuilt every `cap - need` samples; 4 need + 64 keeps that rare and inserts cheap.
+        let cap = (4 * need + 64).min(w);
         TailWindow::new(w, cap, need)
     }
 }

@@ -13,6 +13,8 @@
 //!   that reach its coverage, chosen per trace (a hindsight choice no online estimator can
 //!   make). Below 1: E is tighter than every baseline that is as safe. When no other baseline
 //!   reaches E's coverage the ratio is undefined and counts as a win (reported separately).
+//!   An estimator whose mean margin is not positive (it misses about half the samples, like
+//!   the paper's literal variance bound) is no bound: no ratio, no win.
 //!
 //! The *candidates* (`conformal`) are compared against the baselines only; a baseline is
 //! compared against the other baselines.
@@ -98,14 +100,17 @@ pub struct Cell {
     pub coverage_error: f64,
     /// The best other baseline reaching this coverage and its mean margin (s).
     pub best_other: Option<(String, f64)>,
-    /// Mean margin over the best other baseline's (`None` without one).
+    /// Mean margin over the best other baseline's (`None` without one, or when this mean
+    /// margin is not positive: an estimator that misses half the samples is no bound to
+    /// compare).
     pub margin_ratio: Option<f64>,
 }
 
 impl Cell {
-    /// Tighter than (or as tight as) every other baseline that is as safe, or none is.
+    /// A bound at all (positive mean margin), and tighter than (or as tight as) every other
+    /// baseline that is as safe, or none is.
     pub fn wins(&self) -> bool {
-        self.margin_ratio.is_none_or(|r| r <= 1.0)
+        self.score.mean_margin_s > 0.0 && self.margin_ratio.is_none_or(|r| r <= 1.0)
     }
 }
 
@@ -132,7 +137,8 @@ pub struct Summary {
     pub median_abs_coverage_error: f64,
     /// Median over traces of the mean margin (s).
     pub median_mean_margin_s: f64,
-    /// Traces where it is at most the best other baseline reaching its coverage (or none does).
+    /// Traces where it is a bound (positive mean margin) and needs at most the margin of the
+    /// best other baseline reaching its coverage (or none does).
     pub wins: usize,
     /// Of those, traces where no other baseline reached its coverage.
     pub unmatched: usize,
@@ -199,7 +205,9 @@ pub fn evaluate_with(
         let target = 1.0 - alpha;
         let as_good = |r: &TraceResult, j: usize| {
             let (me, other) = (&r.cells[i].score, &r.cells[j].score);
-            other.coverage < me.coverage.min(target) || me.mean_margin_s <= other.mean_margin_s
+            me.mean_margin_s > 0.0
+                && (other.coverage < me.coverage.min(target)
+                    || me.mean_margin_s <= other.mean_margin_s)
         };
         let head_to_head = (0..base.len())
             .filter(|&j| j != i)
@@ -228,7 +236,7 @@ pub fn evaluate_with(
             wins: cells.iter().filter(|(_, c)| c.wins()).count(),
             unmatched: cells
                 .iter()
-                .filter(|(_, c)| c.margin_ratio.is_none())
+                .filter(|(_, c)| c.wins() && c.best_other.is_none())
                 .count(),
             wins_without_aci,
             head_to_head,
@@ -277,13 +285,17 @@ fn evaluate_trace(
         .enumerate()
         .map(|(i, (name, s))| {
             let best_other = best_other(&scores, base.len(), i, target);
-            let margin_ratio = best_other.as_ref().map(|(_, m)| {
-                if *m > 0.0 {
-                    s.mean_margin_s / m
-                } else {
-                    f64::INFINITY
-                }
-            });
+            let margin_ratio =
+                best_other
+                    .as_ref()
+                    .filter(|_| s.mean_margin_s > 0.0)
+                    .map(|(_, m)| {
+                        if *m > 0.0 {
+                            s.mean_margin_s / m
+                        } else {
+                            f64::INFINITY
+                        }
+                    });
             Cell {
                 estimator: name.clone(),
                 score: s.clone(),

@@ -28,15 +28,12 @@ pub struct TailWindow {
     ring: Box<[f64]>,
     head: usize,
     len: usize,
-    /// The largest `top_len` values of the window, ascending, with their arrival numbers (to
-    /// tell equal values apart on expiry).
-    top: Box<[(f64, u64)]>,
+    /// The largest `top_len` values of the window (as a multiset), ascending.
+    top: Box<[f64]>,
     top_len: usize,
-    /// Arrival number of the next value.
-    next: u64,
     /// Rebuild `top` when it holds fewer than this many values (and the window more).
     min_top: usize,
-    scratch: Box<[(f64, u64)]>,
+    scratch: Box<[f64]>,
     rebuilds: u64,
 }
 
@@ -57,11 +54,10 @@ impl TailWindow {
             ring: vec![0.0; window].into_boxed_slice(),
             head: 0,
             len: 0,
-            top: vec![(0.0, 0); top_capacity].into_boxed_slice(),
+            top: vec![0.0; top_capacity].into_boxed_slice(),
             top_len: 0,
-            next: 0,
             min_top,
-            scratch: vec![(0.0, 0); window].into_boxed_slice(),
+            scratch: vec![0.0; window].into_boxed_slice(),
             rebuilds: 0,
         }
     }
@@ -96,30 +92,26 @@ impl TailWindow {
         self.head = 0;
         self.len = 0;
         self.top_len = 0;
-        self.next = 0;
     }
 
     /// The `j`-th largest value of the window (`j = 1` is the maximum), for `1 <= j <=
     /// top_len()`; `None` otherwise.
     pub fn largest(&self, j: usize) -> Option<f64> {
-        (j >= 1 && j <= self.top_len).then(|| self.top[self.top_len - j].0)
+        (j >= 1 && j <= self.top_len).then(|| self.top[self.top_len - j])
     }
 
     /// Appends `x` (finite), dropping the oldest value once the window is full.
     pub fn push(&mut self, x: f64) {
         let cap = self.ring.len();
-        let seq = self.next;
-        self.next += 1;
         if self.len == cap {
             let old = self.ring[self.head];
-            let old_seq = seq - cap as u64;
             self.ring[self.head] = x;
             self.head = if self.head + 1 == cap {
                 0
             } else {
                 self.head + 1
             };
-            self.remove_from_top(old, old_seq);
+            self.remove_from_top(old);
         } else {
             let mut slot = self.head + self.len;
             if slot >= cap {
@@ -131,47 +123,43 @@ impl TailWindow {
         // `x` is in the window now. It belongs in `top` if it is at least top's smallest, or if
         // every other value of the window is in `top` already.
         let all_in_top = self.top_len + 1 == self.len;
-        if all_in_top || (self.top_len > 0 && x >= self.top[0].0) {
-            self.insert_into_top(x, seq);
+        if all_in_top || (self.top_len > 0 && x >= self.top[0]) {
+            self.insert_into_top(x);
         }
         if self.top_len < self.min_top && self.top_len < self.len {
             self.rebuild();
         }
     }
 
-    fn remove_from_top(&mut self, v: f64, seq: u64) {
-        if self.top_len == 0 || v < self.top[0].0 {
+    /// Drops one copy of the expiring value `v` from `top` if `v` can be there. Values are a
+    /// multiset: if `v` equals top's smallest, the expiring copy may be one outside `top`, but
+    /// removing the copy inside keeps `top` the largest `top_len - 1` values of the window
+    /// either way (equal values are interchangeable).
+    fn remove_from_top(&mut self, v: f64) {
+        if self.top_len == 0 || v < self.top[0] {
             return;
         }
-        // Equal values may sit on either side of the boundary: find this one by its arrival
-        // number among the entries equal to v.
-        let t = &self.top[..self.top_len];
-        let lo = t.partition_point(|e| e.0 < v);
-        if let Some(off) = t[lo..]
-            .iter()
-            .take_while(|e| e.0 == v)
-            .position(|e| e.1 == seq)
-        {
-            let i = lo + off;
+        let i = self.top[..self.top_len].partition_point(|&e| e < v);
+        if i < self.top_len && self.top[i] == v {
             self.top.copy_within(i + 1..self.top_len, i);
             self.top_len -= 1;
         }
     }
 
-    fn insert_into_top(&mut self, x: f64, seq: u64) {
+    fn insert_into_top(&mut self, x: f64) {
         let cap = self.top.len();
-        let j = self.top[..self.top_len].partition_point(|e| e.0 < x);
+        let j = self.top[..self.top_len].partition_point(|&e| e < x);
         if self.top_len == cap {
             // Full: the smallest leaves for the rest of the window (it is <= x and >= every
-            // value outside top, so the invariant holds). j >= 1 here, as x >= top[0].
+            // value outside top, so the invariant holds). If x equals it, x stays outside.
             if j == 0 {
                 return;
             }
             self.top.copy_within(1..j, 0);
-            self.top[j - 1] = (x, seq);
+            self.top[j - 1] = x;
         } else {
             self.top.copy_within(j..self.top_len, j + 1);
-            self.top[j] = (x, seq);
+            self.top[j] = x;
             self.top_len += 1;
         }
     }
@@ -179,26 +167,16 @@ impl TailWindow {
     /// Refills `top` with the largest values of the ring.
     fn rebuild(&mut self) {
         self.rebuilds += 1;
-        let cap = self.ring.len();
         let n = self.len;
-        // Arrival numbers: the oldest value in the ring arrived at next - len.
-        let first = self.next - n as u64;
-        let start = if n == cap { self.head } else { 0 };
-        for k in 0..n {
-            let mut idx = start + k;
-            if idx >= cap {
-                idx -= cap;
-            }
-            self.scratch[k] = (self.ring[idx], first + k as u64);
-        }
+        // The window's values in any order: the ring's first `len` slots (all of it once full).
+        self.scratch[..n].copy_from_slice(&self.ring[..n]);
         let keep = self.top.len().min(n);
         let s = &mut self.scratch[..n];
-        let cmp = |a: &(f64, u64), b: &(f64, u64)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
         if keep < n {
-            s.select_nth_unstable_by(n - keep, cmp);
+            s.select_nth_unstable_by(n - keep, f64::total_cmp);
         }
         let tail = &mut s[n - keep..];
-        tail.sort_unstable_by(cmp);
+        tail.sort_unstable_by(f64::total_cmp);
         self.top[..keep].copy_from_slice(tail);
         self.top_len = keep;
     }

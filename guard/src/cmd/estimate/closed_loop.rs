@@ -59,7 +59,7 @@ pub fn run(scenario: &Path, specs: &[String], seed: Option<u64>, json: bool) -> 
         setup.scenario.seed
     );
     println!(
-        "| estimator | laps | off-track | loss of control | late plans | cycles | t_c coverage % | \
+        "| estimator | laps | off-track | loss of control | late plans | plans | t_c coverage % | \
          mean bound ms | RMS e_y m | max e_y m |"
     );
     println!("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |");

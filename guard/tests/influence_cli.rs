@@ -144,3 +144,55 @@ fn errors_are_clear() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("column"));
     std::fs::remove_file(&bad).unwrap();
 }
+
+#[test]
+fn synth_writes_a_family_member_and_estimate_scores_a_small_family() {
+    let path = tmp("member.txt");
+    let st = guard()
+        .args(["synth", "--member", "3", "--out"])
+        .arg(&path)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let text = std::fs::read_to_string(&path).unwrap();
+    let values = plant::compute_delay::parse_trace(&text, None).unwrap();
+    let m = plant::compute_delay::family_member(3, plant::compute_delay::DEFAULT_FAMILY_SEED);
+    assert_eq!(m.class, "bimodal");
+    assert_eq!(values, m.generate().unwrap());
+    std::fs::remove_file(&path).unwrap();
+
+    let out = guard()
+        .args([
+            "estimate",
+            "--family",
+            "--count",
+            "6",
+            "--json",
+            "--no-plot",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let reports = v.as_array().unwrap();
+    assert_eq!(reports.len(), 2, "one report per target");
+    for r in reports {
+        // Six generated traces and the three bundled ones, every estimator on each.
+        assert_eq!(r["traces"].as_array().unwrap().len(), 9);
+        let names: Vec<&str> = r["summaries"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["estimator"].as_str().unwrap())
+            .collect();
+        let alpha = r["alpha"].as_f64().unwrap();
+        assert!(
+            names.contains(&format!("conformal:{alpha}").as_str()),
+            "{names:?}"
+        );
+    }
+}

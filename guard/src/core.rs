@@ -8,7 +8,8 @@
 //! From the state `x_t` measured at plant time `t` (`state.stamp_ns`), taken by the guard at
 //! `t0 = clock.now_ns()`:
 //!
-//! 1. check the state (finite, not older than `stale_state_s`);
+//! 1. check the state ([`crate::state_check`]: finite, of the same plant epoch as the last one,
+//!    not stamped in the future, plausible after the last one, not older than `stale_state_s`);
 //! 2. `t̂_c` from the delay estimator (INFLUENCE or a baseline), `t̂_d = t̂_c + t_a`;
 //! 3. shift: predict `x̃_0 = x_{t̂_d|t}` at `t0 + t̂_d` by integrating Eq. (1) from `t` through the
 //!    commands already in the buffer ([`crate::shift`]);
@@ -86,6 +87,7 @@ use crate::rollout::{
     kinematic_from_state, query_checked, Deadlines, Rollout, RolloutSpec, MAX_HORIZON,
 };
 use crate::shift::shift_state;
+use crate::state_check::{StateCheck, StateCheckConfig, StateCheckCounters};
 use crate::step_response_qp::{QpError, QpParams, QpReport, QpStatus, StepResponseQp};
 use crate::watchdog::{CycleHealth, Fault, Transition, Watchdog, WatchdogParams};
 
@@ -163,6 +165,15 @@ impl ModelConfig {
 /// [plausibility]                 # answers outside these are invalid (not clamped)
 /// max_abs_steering_rad = 1.5708
 /// max_abs_accel_mps2 = 50.0
+/// [state_check]                  # states outside these are refused (guard::state_check)
+/// future_tolerance_s = 0.05
+/// max_speed_mps = 150.0
+/// max_abs_position_m = 1e7
+/// max_accel_mps2 = 30.0
+/// max_yaw_rate_radps = 6.0
+/// position_tolerance_m = 1.0
+/// speed_tolerance_mps = 1.0
+/// yaw_tolerance_rad = 0.2
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -188,6 +199,7 @@ pub struct GuardConfig {
     pub buffer_history_s: f64,
     pub model: ModelConfig,
     pub plausibility: Plausibility,
+    pub state_check: StateCheckConfig,
 }
 
 impl Default for GuardConfig {
@@ -214,6 +226,7 @@ impl Default for GuardConfig {
             buffer_history_s: 1.0,
             model: ModelConfig::default(),
             plausibility: Plausibility::default(),
+            state_check: StateCheckConfig::default(),
         }
     }
 }
@@ -281,6 +294,35 @@ impl GuardConfig {
             (
                 "plausibility.max_abs_accel_mps2",
                 self.plausibility.max_abs_accel_mps2,
+            ),
+            (
+                "state_check.future_tolerance_s",
+                self.state_check.future_tolerance_s,
+            ),
+            ("state_check.max_speed_mps", self.state_check.max_speed_mps),
+            (
+                "state_check.max_abs_position_m",
+                self.state_check.max_abs_position_m,
+            ),
+            (
+                "state_check.max_accel_mps2",
+                self.state_check.max_accel_mps2,
+            ),
+            (
+                "state_check.max_yaw_rate_radps",
+                self.state_check.max_yaw_rate_radps,
+            ),
+            (
+                "state_check.position_tolerance_m",
+                self.state_check.position_tolerance_m,
+            ),
+            (
+                "state_check.speed_tolerance_mps",
+                self.state_check.speed_tolerance_mps,
+            ),
+            (
+                "state_check.yaw_tolerance_rad",
+                self.state_check.yaw_tolerance_rad,
             ),
         ];
         for (f, v) in positive {
@@ -509,6 +551,7 @@ pub struct GuardCore {
     rollout: Rollout,
     backup_rollout: Rollout,
     watchdog: Watchdog,
+    state_check: StateCheck,
     shared: Arc<SharedPlan>,
     fill_envelope: Envelope,
     u_ref: [f64; MAX_HORIZON],
@@ -555,8 +598,8 @@ impl GuardCore {
             model: cfg.model.params(),
             watchdog: Watchdog::new(WatchdogParams {
                 healthy_cycles_to_recover: cfg.healthy_cycles_to_recover,
-                stale_state_ns: secs_to_ns(cfg.stale_state_s),
             }),
+            state_check: StateCheck::new(cfg.state_check, cfg.stale_state_s),
             fill_envelope: Envelope::with_rate_window(cfg.envelope_limits(), dt_ns),
             t_a_ns: secs_to_ns(cfg.t_a_s),
             dt_ns,
@@ -599,6 +642,24 @@ impl GuardCore {
 
     pub fn counters(&self) -> CoreCounters {
         self.counters
+    }
+
+    /// Refused plant states so far, by kind.
+    pub fn state_check_counters(&self) -> StateCheckCounters {
+        self.state_check.counters()
+    }
+
+    /// Moves every time the core holds on the plant timebase (the buffer's slots, and through
+    /// the shared plan the pre-compensator's rate history) by `shift_ns`. For the owner of the
+    /// clock when it resynchronises on a new plant epoch (live: the plant clock after a plant
+    /// restart or a persistent jump of the plant's time): the rest of the safe buffer then
+    /// plays out on the new timebase instead of lying hours in the past or the future. Call
+    /// between cycles, right after the clock changed.
+    pub fn rebase_time(&mut self, shift_ns: i64) {
+        if shift_ns != 0 {
+            tracing::warn!(shift_ns, "plant timebase moved; buffer rebased");
+            self.shared.rebase(shift_ns);
+        }
     }
 
     pub fn primary_name(&self) -> &str {
@@ -745,7 +806,7 @@ impl GuardCore {
         };
         let before = self.watchdog.counters().transitions;
 
-        if let Err(f) = self.watchdog.check_state(state, t0) {
+        if let Err(f) = self.state_check.check(state, t0) {
             tracing::warn!(fault = %f, "state refused");
             pending.fault = Some(f.clone());
             let mode = self.watchdog.observe(&CycleHealth {
@@ -1502,6 +1563,157 @@ mod tests {
         assert_eq!(r.fault, Some(Fault::CycleOverrun));
         assert_eq!(r.mode, GuardMode::MinimumRisk);
         assert!(r.tc_measured_s > 0.01);
+    }
+
+    /// A car driving straight at 20 m/s, sampled every 40 ms: the state of cycle `k` of plant
+    /// epoch `epoch_start_ns`.
+    fn straight(k: u64, epoch_start_ns: u64) -> VehicleState {
+        VehicleState {
+            stamp_ns: epoch_start_ns + k * 40 * MS,
+            seq: k,
+            x_m: 0.8 * k as f64,
+            speed_mps: 20.0,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_plant_restart_is_a_named_fault_and_the_guard_resynchronises_and_keeps_cycling() {
+        let mut c = cfg("constant:0.01");
+        c.healthy_cycles_to_recover = 3;
+        let mut core = core_with(c, Box::new(InProcess::new("lk", lane_keep)));
+        let clock = SimClock::new(0);
+        let pre_shared = core.shared_plan();
+        for k in 0..200 {
+            let s = straight(k, 0);
+            clock.set_ns(s.stamp_ns + MS);
+            assert_eq!(core.cycle(&s, &clock).mode, GuardMode::Primary, "k = {k}");
+        }
+        let end_before = pre_shared.buffer().safe_end_ns().unwrap();
+        // The plant restarts 8 s in: its stamps and sequence numbers start again at 0. The
+        // clock's owner follows the new epoch and moves the buffer with it.
+        let old_now = clock.now_ns();
+        let s = straight(0, 0);
+        clock.set_ns(s.stamp_ns + MS);
+        core.rebase_time(clock.now_ns() as i64 - old_now as i64);
+        let r = core.cycle(&s, &clock);
+        assert!(
+            matches!(
+                r.fault,
+                Some(Fault::PlantEpochChange {
+                    seq_from: 199,
+                    seq_to: 0,
+                    ..
+                })
+            ),
+            "{:?}",
+            r.fault
+        );
+        assert_eq!(r.mode, GuardMode::MinimumRisk);
+        assert_eq!(r.slots_written, 0);
+        // The rest of the safe buffer is on the new timebase: it plays out, then brakes.
+        let end_after = pre_shared.buffer().safe_end_ns().unwrap();
+        assert_eq!(
+            end_after as i64 - end_before as i64,
+            MS as i64 - old_now as i64
+        );
+        let mut pre = core.precompensator(RecordingSink::default());
+        let cmd = pre.tick(clock.now_ns()).unwrap();
+        assert_eq!(cmd.source, CommandSource::Primary as u32);
+        // Cycling goes on in the new epoch; K healthy cycles later the primary is back.
+        let modes: Vec<GuardMode> = (1..=3)
+            .map(|k| {
+                let s = straight(k, 0);
+                clock.set_ns(s.stamp_ns + MS);
+                core.cycle(&s, &clock).mode
+            })
+            .collect();
+        assert_eq!(
+            modes,
+            [
+                GuardMode::MinimumRisk,
+                GuardMode::MinimumRisk,
+                GuardMode::Primary
+            ]
+        );
+        assert_eq!(core.state_check_counters().epoch_changes, 1);
+    }
+
+    #[test]
+    fn a_clock_that_does_not_follow_a_restart_still_never_stops_the_cycles() {
+        let mut core = core_with(
+            cfg("constant:0.01"),
+            Box::new(InProcess::new("lk", lane_keep)),
+        );
+        let clock = SimClock::new(0);
+        for k in 0..100 {
+            let s = straight(k, 0);
+            clock.set_ns(s.stamp_ns + MS);
+            core.cycle(&s, &clock);
+        }
+        // The harness keeps its clock; the restarted plant's states look 4 s old: refused
+        // (epoch change, then stale) every cycle, never planned on, never a panic.
+        for k in 0..50 {
+            clock.set_ns(clock.now_ns() + 40 * MS);
+            let r = core.cycle(&straight(k, 0), &clock);
+            assert_eq!(r.mode, GuardMode::MinimumRisk);
+            assert!(r.fault.as_ref().is_some_and(Fault::is_state_fault));
+        }
+        assert_eq!(core.counters().cycles, 150);
+    }
+
+    #[test]
+    fn a_state_stamped_in_the_future_is_refused_and_the_next_ones_are_planned_on() {
+        let mut c = cfg("constant:0.01");
+        c.healthy_cycles_to_recover = 1;
+        let mut core = core_with(c, Box::new(InProcess::new("lk", lane_keep)));
+        let clock = SimClock::new(0);
+        for k in 0..20 {
+            let s = straight(k, 0);
+            clock.set_ns(s.stamp_ns + MS);
+            core.cycle(&s, &clock);
+        }
+        let mut s = straight(20, 0);
+        s.stamp_ns += 60_000 * MS;
+        clock.set_ns(straight(20, 0).stamp_ns + MS);
+        let r = core.cycle(&s, &clock);
+        assert!(
+            matches!(r.fault, Some(Fault::FutureState { ahead_s }) if ahead_s > 59.9),
+            "{:?}",
+            r.fault
+        );
+        assert_eq!(r.mode, GuardMode::MinimumRisk);
+        assert_eq!(r.slots_written, 0);
+        let s = straight(21, 0);
+        clock.set_ns(s.stamp_ns + MS);
+        let r = core.cycle(&s, &clock);
+        assert_eq!((r.mode, r.fault), (GuardMode::Primary, None));
+    }
+
+    #[test]
+    fn an_implausible_jump_is_never_planned_on() {
+        let mut core = core_with(
+            cfg("constant:0.01"),
+            Box::new(InProcess::new("lk", lane_keep)),
+        );
+        let clock = SimClock::new(0);
+        for k in 0..20 {
+            let s = straight(k, 0);
+            clock.set_ns(s.stamp_ns + MS);
+            core.cycle(&s, &clock);
+        }
+        let mut s = straight(20, 0);
+        s.x_m += 1e6;
+        clock.set_ns(s.stamp_ns + MS);
+        let r = core.cycle(&s, &clock);
+        assert!(
+            matches!(r.fault, Some(Fault::ImplausibleState { quantity, .. }) if quantity.starts_with("position jump")),
+            "{:?}",
+            r.fault
+        );
+        assert_eq!(r.mode, GuardMode::MinimumRisk);
+        assert_eq!(r.slots_written, 0);
+        assert_eq!(core.state_check_counters().implausible, 1);
     }
 
     #[test]

@@ -201,6 +201,13 @@ impl Envelope {
         }
     }
 
+    /// Moves the rate history by `shift_ns` (the timebase of the valid-from times moved).
+    pub fn rebase(&mut self, shift_ns: i64) {
+        for (t, _) in &mut self.history {
+            *t = t.saturating_add_signed(shift_ns);
+        }
+    }
+
     /// Steering bound from friction at `speed_mps`: `atan(μ g L / (C_r v²))`.
     pub fn friction_steering_limit_rad(&self, speed_mps: f64) -> f64 {
         let v2 = if speed_mps.is_finite() {

@@ -27,5 +27,6 @@ pub mod recorder;
 pub mod rollout;
 pub mod shift;
 pub mod sim;
+pub mod state_check;
 pub mod step_response_qp;
 pub mod watchdog;

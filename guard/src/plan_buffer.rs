@@ -228,6 +228,15 @@ impl PlanBuffer {
         self.mrm_decel_mps2
     }
 
+    /// Moves every slot by `shift_ns` (the plant's timebase moved: a new epoch). Times
+    /// saturate at 0 and `u64::MAX`; the order of the slots is kept.
+    pub fn rebase(&mut self, shift_ns: i64) {
+        for s in &mut self.slots {
+            s.start_ns = s.start_ns.saturating_add_signed(shift_ns);
+            s.end_ns = s.end_ns.saturating_add_signed(shift_ns);
+        }
+    }
+
     fn minimum_risk_after(&self, s: &Slot) -> BufferedCommand {
         BufferedCommand {
             steering_rad: s.command.steering_rad,

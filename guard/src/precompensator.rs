@@ -14,7 +14,7 @@
 //! Two ways to drive it: [`Precompensator::tick`] (synchronous, for a simulation that owns the
 //! time) and [`spawn`] (a thread ticking at a fixed period on a given clock, for live use).
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -91,6 +91,8 @@ pub struct SharedPlan {
     buffer: Mutex<PlanBuffer>,
     measured_speed_bits: AtomicU64,
     rate_window_ns: AtomicU64,
+    /// The sum of every [`SharedPlan::rebase`] shift, read under the buffer lock.
+    rebased_ns: AtomicI64,
     counters: TickCounters,
 }
 
@@ -102,6 +104,7 @@ impl SharedPlan {
             rate_window_ns: AtomicU64::new(crate::clock::secs_to_ns(
                 crate::envelope::DEFAULT_RATE_WINDOW_S,
             )),
+            rebased_ns: AtomicI64::new(0),
             counters: TickCounters::default(),
         })
     }
@@ -109,6 +112,15 @@ impl SharedPlan {
     /// The buffer, locked. Keep the guard short: the pre-compensator waits on it.
     pub fn buffer(&self) -> MutexGuard<'_, PlanBuffer> {
         lock(&self.buffer)
+    }
+
+    /// Moves the buffer by `shift_ns` (a new plant epoch, see
+    /// [`crate::core::GuardCore::rebase_time`]); the pre-compensator moves its rate history by
+    /// the same amount at its next tick.
+    pub fn rebase(&self, shift_ns: i64) {
+        let mut b = self.buffer();
+        b.rebase(shift_ns);
+        self.rebased_ns.fetch_add(shift_ns, Ordering::AcqRel);
     }
 
     /// The latest measured speed (the envelope's friction bound uses the larger of it and the
@@ -165,15 +177,19 @@ pub struct Precompensator<S: CommandSink> {
     envelope: Envelope,
     sink: S,
     seq: u64,
+    /// The shared plan's rebase total this envelope's history is on.
+    rebased_ns: i64,
 }
 
 impl<S: CommandSink> Precompensator<S> {
     pub fn new(shared: Arc<SharedPlan>, limits: EnvelopeLimits, sink: S) -> Self {
+        let rebased_ns = shared.rebased_ns.load(Ordering::Acquire);
         Self {
             shared,
             envelope: Envelope::new(limits),
             sink,
             seq: 0,
+            rebased_ns,
         }
     }
 
@@ -181,7 +197,19 @@ impl<S: CommandSink> Precompensator<S> {
     pub fn tick(&mut self, now_ns: u64) -> Option<ActuatorCommand> {
         let c = &self.shared.counters;
         c.ticks.fetch_add(1, Ordering::Relaxed);
-        let buffered = self.shared.buffer().command_at(now_ns)?;
+        let (buffered, rebased_ns) = {
+            let b = self.shared.buffer();
+            (
+                b.command_at(now_ns),
+                self.shared.rebased_ns.load(Ordering::Acquire),
+            )
+        };
+        if rebased_ns != self.rebased_ns {
+            self.envelope
+                .rebase(rebased_ns.wrapping_sub(self.rebased_ns));
+            self.rebased_ns = rebased_ns;
+        }
+        let buffered = buffered?;
         self.envelope
             .set_rate_window_ns(self.shared.rate_window_ns());
         let speed = buffered

@@ -7,9 +7,10 @@
 //!   steering held (see `plan_buffer`).
 //!
 //! A cycle's faults: a query timeout, a dead policy, an invalid answer, the policy refusing to
-//! act, the cycle overrunning its deadline (all from the policy being planned with), or a stale
-//! or non-finite plant state. A stale state sends the guard to `MinimumRisk` directly, backup or
-//! not: a backup policy would plan from the same stale state.
+//! act, the cycle overrunning its deadline (all from the policy being planned with), or a plant
+//! state the core refused (stale, non-finite, from another plant epoch, stamped in the future,
+//! implausible: [`crate::state_check`]). A refused state sends the guard to `MinimumRisk`
+//! directly, backup or not: a backup policy would plan from the same state.
 //!
 //! While in a fallback the core still probes the primary every cycle (a full rollout on the
 //! current state, so "healthy" means the same thing in every mode). The primary is restored only
@@ -37,6 +38,37 @@ pub enum Fault {
     StaleState { age_s: f64 },
     #[error("plant state is not finite")]
     InvalidState,
+    #[error(
+        "plant epoch changed (stamp went back {stamp_back_s:.3} s, seq {seq_from} -> {seq_to}): resynchronised on the new epoch"
+    )]
+    PlantEpochChange {
+        stamp_back_s: f64,
+        seq_from: u64,
+        seq_to: u64,
+    },
+    #[error("plant state is stamped {ahead_s:.3} s in the future (beyond the tolerance)")]
+    FutureState { ahead_s: f64 },
+    #[error("implausible plant state: {quantity} {value:.4} beyond the bound {bound:.4} over {dt_s:.3} s")]
+    ImplausibleState {
+        quantity: &'static str,
+        value: f64,
+        bound: f64,
+        dt_s: f64,
+    },
+}
+
+impl Fault {
+    /// A fault of the plant state (the core refused it before querying any policy).
+    pub fn is_state_fault(&self) -> bool {
+        matches!(
+            self,
+            Fault::StaleState { .. }
+                | Fault::InvalidState
+                | Fault::PlantEpochChange { .. }
+                | Fault::FutureState { .. }
+                | Fault::ImplausibleState { .. }
+        )
+    }
 }
 
 /// Watchdog parameters.
@@ -44,8 +76,6 @@ pub enum Fault {
 pub struct WatchdogParams {
     /// Consecutive healthy primary cycles needed to switch back (`K` >= 1).
     pub healthy_cycles_to_recover: u32,
-    /// A state older than this (now - stamp) is stale, nanoseconds.
-    pub stale_state_ns: u64,
 }
 
 /// One switch between modes.
@@ -107,7 +137,6 @@ impl Watchdog {
         Self {
             params: WatchdogParams {
                 healthy_cycles_to_recover: params.healthy_cycles_to_recover.max(1),
-                ..params
             },
             mode: GuardMode::Primary,
             primary_streak: 0,
@@ -136,20 +165,6 @@ impl Watchdog {
 
     pub fn last_transition(&self) -> Option<&Transition> {
         self.last_transition.as_ref()
-    }
-
-    /// The state check: non-finite, or older than the bound at `now_ns`.
-    pub fn check_state(&self, state: &ipc_schema::VehicleState, now_ns: u64) -> Result<(), Fault> {
-        if !state.is_finite() {
-            return Err(Fault::InvalidState);
-        }
-        let age = now_ns.saturating_sub(state.stamp_ns);
-        if age > self.params.stale_state_ns {
-            return Err(Fault::StaleState {
-                age_s: age as f64 * 1e-9,
-            });
-        }
-        Ok(())
     }
 
     /// Whether the primary must be probed this cycle (always: in Primary mode it is the plan,
@@ -287,7 +302,6 @@ mod tests {
     fn wd(k: u32) -> Watchdog {
         Watchdog::new(WatchdogParams {
             healthy_cycles_to_recover: k,
-            stale_state_ns: 100,
         })
     }
 
@@ -361,23 +375,14 @@ mod tests {
     }
 
     #[test]
-    fn stale_or_invalid_state_is_minimum_risk_even_with_a_backup() {
+    fn a_refused_state_is_minimum_risk_even_with_a_backup() {
         let mut w = wd(1);
-        let mut s = ipc_schema::VehicleState {
-            stamp_ns: 1_000,
-            ..Default::default()
-        };
-        assert!(w.check_state(&s, 1_100).is_ok());
-        let f = w.check_state(&s, 1_101).unwrap_err();
-        assert!(matches!(f, Fault::StaleState { .. }));
         let h = CycleHealth {
-            state: Some(f),
+            state: Some(Fault::StaleState { age_s: 0.2 }),
             primary: None,
             backup: None,
         };
         assert_eq!(w.observe(&h), GuardMode::MinimumRisk);
-        s.speed_mps = f64::NAN;
-        assert_eq!(w.check_state(&s, 1_000), Err(Fault::InvalidState));
         // K = 1: one healthy cycle restores the primary.
         assert_eq!(w.observe(&health(OK, None)), GuardMode::Primary);
     }

@@ -103,6 +103,21 @@ pub struct RunSection {
     /// seconds (see `guard::live::plant_clock`): longer is steadier, shorter follows a plant
     /// that runs slower than real time more closely.
     pub clock_window_s: f64,
+    /// No new plant state for this long (local time) means the plant is lost, seconds.
+    pub plant_timeout_s: f64,
+    /// What a lost plant does to the run: `"exit"` ends it at once (`guard run` exits with
+    /// status 3) or `"wait"` keeps cycling in the minimum-risk manoeuvre until it is back.
+    pub on_plant_lost: OnPlantLost,
+}
+
+/// `run.on_plant_lost`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnPlantLost {
+    /// End the run (the default: a guard without a plant protects nothing).
+    Exit,
+    /// Keep cycling (minimum-risk manoeuvre) until a new state arrives.
+    Wait,
 }
 
 impl Default for RunSection {
@@ -112,6 +127,8 @@ impl Default for RunSection {
             wait_for_plant_s: 10.0,
             brake_on_exit_s: 10.0,
             clock_window_s: 2.0,
+            plant_timeout_s: 1.0,
+            on_plant_lost: OnPlantLost::Exit,
         }
     }
 }
@@ -216,8 +233,13 @@ impl RunConfig {
         crate::clock::secs_to_ns(1.0 / self.precompensator.rate_hz)
     }
 
-    /// Every value in range; the error names the first bad key.
+    /// Every value in range ([`crate::ranges`]) and consistent; the error names the first
+    /// bad key. The `[guard]` table is checked first, so a bad `guard.dt_s` is reported under
+    /// its own name and not as a relation it breaks elsewhere.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.guard
+            .validate()
+            .map_err(|e| guard_err(e, &self.guard))?;
         self.domain()?;
         self.wake()?;
         validate_policy_name(&self.policy.primary)
@@ -232,21 +254,22 @@ impl RunConfig {
                 ));
             }
         }
-        if !(1..=100).contains(&self.policy.health_probes) {
-            return Err(field_err(
-                "policy.health_probes",
-                self.policy.health_probes,
-                "must be 1..=100",
-            ));
-        }
+        crate::ranges::check_all(
+            crate::ranges::RUN,
+            &[
+                ("policy.health_probes", f64::from(self.policy.health_probes)),
+                ("policy.wait_for_primary_s", self.policy.wait_for_primary_s),
+                ("precompensator.rate_hz", self.precompensator.rate_hz),
+                ("precompensator.spin_us", self.precompensator.spin_us),
+                ("run.duration_s", self.run.duration_s),
+                ("run.wait_for_plant_s", self.run.wait_for_plant_s),
+                ("run.brake_on_exit_s", self.run.brake_on_exit_s),
+                ("run.clock_window_s", self.run.clock_window_s),
+                ("run.plant_timeout_s", self.run.plant_timeout_s),
+            ],
+        )
+        .map_err(range_err)?;
         let rate = self.precompensator.rate_hz;
-        if !(rate.is_finite() && (1.0..=10_000.0).contains(&rate)) {
-            return Err(field_err(
-                "precompensator.rate_hz",
-                rate,
-                "must be 1..=10000",
-            ));
-        }
         if 1.0 / rate > self.guard.dt_s {
             return Err(field_err(
                 "precompensator.rate_hz",
@@ -257,28 +280,12 @@ impl RunConfig {
                 ),
             ));
         }
-        let non_negative = [
-            ("precompensator.spin_us", self.precompensator.spin_us),
-            ("policy.wait_for_primary_s", self.policy.wait_for_primary_s),
-            ("run.duration_s", self.run.duration_s),
-            ("run.wait_for_plant_s", self.run.wait_for_plant_s),
-            ("run.brake_on_exit_s", self.run.brake_on_exit_s),
-        ];
-        for (f, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(field_err(f, v, "must be a finite number >= 0"));
-            }
-        }
         if self.precompensator.spin_us * 1e-6 >= 1.0 / rate {
             return Err(field_err(
                 "precompensator.spin_us",
                 self.precompensator.spin_us,
                 "must be shorter than the tick period",
             ));
-        }
-        let w = self.run.clock_window_s;
-        if !(w.is_finite() && (0.1..=60.0).contains(&w)) {
-            return Err(field_err("run.clock_window_s", w, "must be 0.1..=60"));
         }
         if let Some(p) = &self.recorder.path {
             if p.as_os_str().is_empty() {
@@ -289,7 +296,15 @@ impl RunConfig {
                 ));
             }
         }
-        self.guard.validate().map_err(|e| guard_err(e, &self.guard))
+        Ok(())
+    }
+}
+
+fn range_err(e: crate::ranges::RangeError) -> ConfigError {
+    ConfigError::Field {
+        field: e.key.to_owned(),
+        value: crate::ranges::show(e.value),
+        why: format!("must be {} in {}", e.what, e.range),
     }
 }
 
@@ -304,6 +319,11 @@ fn guard_err(e: core::ConfigError, g: &GuardConfig) -> ConfigError {
         core::ConfigError::Delay(d) => {
             field_err("guard.delay", format!("{:?}", g.delay), d.to_string())
         }
+        core::ConfigError::Range(r) => ConfigError::Field {
+            field: format!("guard.{}", r.key),
+            value: crate::ranges::show(r.value),
+            why: format!("must be {} in {}", r.what, r.range),
+        },
         e => ConfigError::Guard(e),
     }
 }
@@ -372,6 +392,50 @@ mod tests {
             let e = err(text);
             assert!(e.contains(key), "{text:?}: {e}");
         }
+    }
+
+    #[test]
+    fn values_that_would_disable_safety_are_refused_under_their_own_key() {
+        for (text, key) in [
+            (
+                "[guard]\nr_ac = 1e300",
+                "guard.r_ac = 1e300: must be a number in [0, 1e4]",
+            ),
+            ("[guard]\nq_ac = 1e308", "guard.q_ac = 1e308"),
+            (
+                "[guard]\ndt_s = 1e6",
+                "guard.dt_s = 1e6: must be a number in [0.001, 1]",
+            ),
+            // Not reported as the pre-compensator's rate it also breaks.
+            ("[guard]\ndt_s = 0", "guard.dt_s = 0:"),
+            ("[guard]\nt_a_s = 1e9", "guard.t_a_s"),
+            ("[guard]\nstale_state_s = 1e9", "guard.stale_state_s"),
+            (
+                "[guard]\nhorizon = 65",
+                "guard.horizon = 65: must be a whole number in [1, 64]",
+            ),
+            (
+                "[guard.state_check]\nmax_speed_mps = 0",
+                "guard.state_check.max_speed_mps",
+            ),
+            ("[run]\nplant_timeout_s = 0", "run.plant_timeout_s"),
+            ("[run]\nbrake_on_exit_s = 1e9", "run.brake_on_exit_s"),
+            (
+                "[policy]\nwait_for_primary_s = inf",
+                "policy.wait_for_primary_s",
+            ),
+        ] {
+            let e = err(text);
+            assert!(e.contains(key), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn on_plant_lost_is_exit_or_wait() {
+        let c = RunConfig::from_toml_str("[run]\non_plant_lost = \"wait\"").unwrap();
+        assert_eq!(c.run.on_plant_lost, OnPlantLost::Wait);
+        let e = err("[run]\non_plant_lost = \"panic\"");
+        assert!(e.contains("on_plant_lost") || e.contains("line 2"), "{e}");
     }
 
     #[test]

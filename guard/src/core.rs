@@ -246,6 +246,8 @@ pub enum ConfigError {
     Delay(#[from] EstimateError),
     #[error("guard config: {0}")]
     Qp(#[from] QpError),
+    #[error("guard config: {0}")]
+    Range(#[from] crate::ranges::RangeError),
 }
 
 fn field_err(field: &'static str, value: impl ToString, why: &'static str) -> ConfigError {
@@ -269,92 +271,60 @@ impl GuardConfig {
         toml::to_string_pretty(self).unwrap_or_default()
     }
 
-    /// Every field in range; the error names the first bad one.
+    /// Every field in range ([`crate::ranges::GUARD`]) and consistent with the others; the
+    /// error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive = [
-            ("dt_s", self.dt_s),
-            ("q_ac", self.q_ac),
-            ("steering_max_rad", self.steering_max_rad),
-            ("steering_rate_max_radps", self.steering_rate_max_radps),
-            ("accel_max_mps2", self.accel_max_mps2),
-            ("friction_mu", self.friction_mu),
-            ("mrm_decel_mps2", self.mrm_decel_mps2),
-            ("query_deadline_s", self.query_deadline_s),
-            ("cycle_deadline_s", self.cycle_deadline_s),
-            ("stale_state_s", self.stale_state_s),
-            ("shift_substep_s", self.shift_substep_s),
-            ("buffer_history_s", self.buffer_history_s),
-            ("model.wheelbase_m", self.model.wheelbase_m),
-            ("model.c_r", self.model.c_r),
-            ("model.k_delta_per_s", self.model.k_delta_per_s),
-            (
-                "plausibility.max_abs_steering_rad",
-                self.plausibility.max_abs_steering_rad,
-            ),
-            (
-                "plausibility.max_abs_accel_mps2",
-                self.plausibility.max_abs_accel_mps2,
-            ),
-            (
-                "state_check.future_tolerance_s",
-                self.state_check.future_tolerance_s,
-            ),
-            ("state_check.max_speed_mps", self.state_check.max_speed_mps),
-            (
-                "state_check.max_abs_position_m",
-                self.state_check.max_abs_position_m,
-            ),
-            (
-                "state_check.max_accel_mps2",
-                self.state_check.max_accel_mps2,
-            ),
-            (
-                "state_check.max_yaw_rate_radps",
-                self.state_check.max_yaw_rate_radps,
-            ),
-            (
-                "state_check.position_tolerance_m",
-                self.state_check.position_tolerance_m,
-            ),
-            (
-                "state_check.speed_tolerance_mps",
-                self.state_check.speed_tolerance_mps,
-            ),
-            (
-                "state_check.yaw_tolerance_rad",
-                self.state_check.yaw_tolerance_rad,
-            ),
-        ];
-        for (f, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(field_err(f, v, "must be a finite number > 0"));
-            }
-        }
-        let non_negative = [("t_a_s", self.t_a_s), ("r_ac", self.r_ac)];
-        for (f, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(field_err(f, v, "must be a finite number >= 0"));
-            }
-        }
-        if !(self.accel_min_mps2.is_finite() && self.accel_min_mps2 < 0.0) {
-            return Err(field_err(
-                "accel_min_mps2",
-                self.accel_min_mps2,
-                "must be a finite number < 0 (braking)",
-            ));
-        }
+        let sc = &self.state_check;
+        crate::ranges::check_all(
+            crate::ranges::GUARD,
+            &[
+                ("dt_s", self.dt_s),
+                ("horizon", self.horizon as f64),
+                ("t_a_s", self.t_a_s),
+                ("q_ac", self.q_ac),
+                ("r_ac", self.r_ac),
+                ("steering_max_rad", self.steering_max_rad),
+                ("steering_rate_max_radps", self.steering_rate_max_radps),
+                ("accel_min_mps2", self.accel_min_mps2),
+                ("accel_max_mps2", self.accel_max_mps2),
+                ("friction_mu", self.friction_mu),
+                ("mrm_decel_mps2", self.mrm_decel_mps2),
+                ("query_deadline_s", self.query_deadline_s),
+                ("cycle_deadline_s", self.cycle_deadline_s),
+                ("stale_state_s", self.stale_state_s),
+                (
+                    "healthy_cycles_to_recover",
+                    f64::from(self.healthy_cycles_to_recover),
+                ),
+                ("shift_substep_s", self.shift_substep_s),
+                ("buffer_history_s", self.buffer_history_s),
+                ("model.wheelbase_m", self.model.wheelbase_m),
+                ("model.c_r", self.model.c_r),
+                ("model.k_delta_per_s", self.model.k_delta_per_s),
+                (
+                    "plausibility.max_abs_steering_rad",
+                    self.plausibility.max_abs_steering_rad,
+                ),
+                (
+                    "plausibility.max_abs_accel_mps2",
+                    self.plausibility.max_abs_accel_mps2,
+                ),
+                ("state_check.future_tolerance_s", sc.future_tolerance_s),
+                ("state_check.max_speed_mps", sc.max_speed_mps),
+                ("state_check.max_abs_position_m", sc.max_abs_position_m),
+                ("state_check.max_accel_mps2", sc.max_accel_mps2),
+                ("state_check.max_yaw_rate_radps", sc.max_yaw_rate_radps),
+                ("state_check.position_tolerance_m", sc.position_tolerance_m),
+                ("state_check.speed_tolerance_mps", sc.speed_tolerance_mps),
+                ("state_check.yaw_tolerance_rad", sc.yaw_tolerance_rad),
+            ],
+        )?;
         if self.mrm_decel_mps2 > -self.accel_min_mps2 {
             return Err(field_err(
                 "mrm_decel_mps2",
                 self.mrm_decel_mps2,
                 "must not exceed -accel_min_mps2",
             ));
-        }
-        if self.horizon == 0 || self.horizon > MAX_HORIZON {
-            return Err(field_err("horizon", self.horizon, "must be 1..=64"));
-        }
-        if self.healthy_cycles_to_recover == 0 {
-            return Err(field_err("healthy_cycles_to_recover", 0, "must be >= 1"));
         }
         if self.query_deadline_s > self.cycle_deadline_s {
             return Err(field_err(
@@ -972,10 +942,29 @@ impl GuardCore {
                     }
                 }
             };
-            if report.status == QpStatus::Failed {
-                self.counters.qp_failures += 1;
-            }
             pending.qp = Some(report);
+            if report.status == QpStatus::Failed {
+                // Counted, logged, flagged, and never executed: the cycle is faulty and writes
+                // nothing, so the rest of the last verified plan plays out (bounded by the
+                // buffer's end), then the minimum-risk manoeuvre.
+                self.counters.qp_failures += 1;
+                let fault = Fault::QpFailed {
+                    status: report.status,
+                };
+                tracing::warn!(
+                    failures = self.counters.qp_failures,
+                    iterations = report.iterations,
+                    "Plan-B QP failed; nothing planned this cycle"
+                );
+                let mode = self.watchdog.plan_failed(fault.clone());
+                pending.fault.get_or_insert(fault);
+                pending.mode = self.display_mode(mode);
+                pending.transition = self.new_transition(before);
+                pending.active_policy = [0; ipc_schema::POLICY_NAME_CAPACITY];
+                pending.source = CommandSource::MinimumRisk;
+                pending.planned_ns = clock.now_ns();
+                return pending;
+            }
             let u = self.qp.solution();
             let states = rollout.states();
             for k in 0..n {
@@ -1095,6 +1084,13 @@ impl GuardCore {
             late_plans,
             clamped_commands: self.counters.plan_clamps + tick.clamped,
             active_policy: plan.active_policy,
+            faults: plan.fault.as_ref().map_or(0, Fault::telemetry_flag)
+                | if qp.is_some_and(|r| r.status == QpStatus::Failed) {
+                    GuardTelemetry::FAULT_QP_FAILED
+                } else {
+                    0
+                },
+            _pad: 0,
         };
         self.prev_tc_s = tc_s;
         tracing::trace!(
@@ -1714,6 +1710,56 @@ mod tests {
         assert_eq!(r.mode, GuardMode::MinimumRisk);
         assert_eq!(r.slots_written, 0);
         assert_eq!(core.state_check_counters().implausible, 1);
+    }
+
+    #[test]
+    fn a_qp_failure_is_a_counted_flagged_fault_that_plans_nothing_and_never_reads_primary() {
+        let mut c = cfg("constant:0.01");
+        c.healthy_cycles_to_recover = 2;
+        let mut core = core_with(c, Box::new(InProcess::new("lk", lane_keep)));
+        let clock = SimClock::new(0);
+        for k in 0..10 {
+            let s = straight(k, 0);
+            clock.set_ns(s.stamp_ns + MS);
+            assert_eq!(core.cycle(&s, &clock).mode, GuardMode::Primary);
+        }
+        let end = core.shared_plan().buffer().safe_end_ns();
+        // A weight no valid configuration allows (the ranges refuse it): every QP fails.
+        let mut p = core.config().qp_params();
+        p.r_ac = 1e300;
+        core.qp.set_params(p).unwrap();
+        for k in 10..20 {
+            let s = straight(k, 0);
+            clock.set_ns(s.stamp_ns + MS);
+            let r = core.cycle(&s, &clock);
+            assert_eq!(r.mode, GuardMode::MinimumRisk, "k = {k}");
+            assert_eq!(r.slots_written, 0);
+            if r.qp.is_some() {
+                assert!(
+                    matches!(r.fault, Some(Fault::QpFailed { .. })),
+                    "{:?}",
+                    r.fault
+                );
+                assert_ne!(r.telemetry.faults & GuardTelemetry::FAULT_QP_FAILED, 0);
+                assert_eq!(r.telemetry.qp_status, GuardTelemetry::QP_FAILED);
+            }
+        }
+        // Nothing was written: the rest of the last verified plan, then the minimum-risk
+        // command.
+        assert_eq!(core.shared_plan().buffer().safe_end_ns(), end);
+        let failures = core.counters().qp_failures;
+        assert!(failures >= 3, "{failures}");
+        // Valid weights again: back to the primary after K = 2 cycles with a solved QP.
+        core.qp.set_params(core.config().qp_params()).unwrap();
+        let modes: Vec<GuardMode> = (20..24)
+            .map(|k| {
+                let s = straight(k, 0);
+                clock.set_ns(s.stamp_ns + MS);
+                core.cycle(&s, &clock).mode
+            })
+            .collect();
+        assert!(modes.ends_with(&[GuardMode::Primary]), "{modes:?}");
+        assert_eq!(core.counters().qp_failures, failures);
     }
 
     #[test]

@@ -23,6 +23,7 @@ pub mod mlp_policy;
 pub mod plan_buffer;
 pub mod policy;
 pub mod precompensator;
+pub mod ranges;
 pub mod recorder;
 pub mod rollout;
 pub mod shift;

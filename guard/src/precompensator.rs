@@ -403,28 +403,32 @@ where
 /// The runner's loop: ticks on a fixed grid of `timing.period_ns` until `stop`; if it wakes
 /// more than a period late, the skipped grid points are counted as missed and the grid is
 /// re-anchored at now.
+///
+/// The grid is paced on the local monotonic clock, and each tick looks up the command for
+/// `clock`'s time: a plant clock that holds still or steps (a plant restart, a resynchronised
+/// timebase) can change which slot is forwarded, never whether ticks happen.
 fn run_ticks<S: CommandSink, C: Clock>(
     pre: &mut Precompensator<S>,
     clock: &C,
     timing: TickTiming,
     stop: &AtomicBool,
 ) {
-    let period = timing.period_ns.max(1);
-    let mut next = clock.now_ns();
+    let period = Duration::from_nanos(timing.period_ns.max(1));
+    let spin = Duration::from_nanos(timing.spin_ns);
+    let mut next = std::time::Instant::now();
     while !stop.load(Ordering::Acquire) {
-        let now = clock.now_ns();
+        let now = std::time::Instant::now();
         if now < next {
             let wait = next - now;
-            if wait > timing.spin_ns {
+            if wait > spin {
                 // Sleep in slices so a stop request is seen within a period.
-                let sleep = (wait - timing.spin_ns).min(period);
-                std::thread::sleep(Duration::from_nanos(sleep));
+                std::thread::sleep((wait - spin).min(period));
             } else {
                 std::hint::spin_loop();
             }
             continue;
         }
-        let late_periods = (now - next) / period;
+        let late_periods = ((now - next).as_nanos() / period.as_nanos()) as u64;
         if late_periods > 0 {
             pre.shared
                 .counters
@@ -432,7 +436,7 @@ fn run_ticks<S: CommandSink, C: Clock>(
                 .fetch_add(late_periods, Ordering::Relaxed);
             next = now;
         }
-        pre.tick(now);
+        pre.tick(clock.now_ns());
         next += period;
     }
 }

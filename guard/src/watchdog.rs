@@ -48,6 +48,10 @@ pub enum Fault {
     },
     #[error("plant state is stamped {ahead_s:.3} s in the future (beyond the tolerance)")]
     FutureState { ahead_s: f64 },
+    #[error("Plan-B QP found no solution (status {status:?}); nothing planned this cycle")]
+    QpFailed {
+        status: crate::step_response_qp::QpStatus,
+    },
     #[error("implausible plant state: {quantity} {value:.4} beyond the bound {bound:.4} over {dt_s:.3} s")]
     ImplausibleState {
         quantity: &'static str,
@@ -58,6 +62,21 @@ pub enum Fault {
 }
 
 impl Fault {
+    /// The fault's bit in `ipc_schema::GuardTelemetry::faults`.
+    pub fn telemetry_flag(&self) -> u32 {
+        use ipc_schema::GuardTelemetry as T;
+        match self {
+            Fault::Policy(_) => T::FAULT_POLICY,
+            Fault::CycleOverrun => T::FAULT_CYCLE_OVERRUN,
+            Fault::StaleState { .. } => T::FAULT_STALE_STATE,
+            Fault::InvalidState => T::FAULT_INVALID_STATE,
+            Fault::PlantEpochChange { .. } => T::FAULT_PLANT_EPOCH,
+            Fault::FutureState { .. } => T::FAULT_FUTURE_STATE,
+            Fault::QpFailed { .. } => T::FAULT_QP_FAILED,
+            Fault::ImplausibleState { .. } => T::FAULT_IMPLAUSIBLE_STATE,
+        }
+    }
+
     /// A fault of the plant state (the core refused it before querying any policy).
     pub fn is_state_fault(&self) -> bool {
         matches!(
@@ -254,6 +273,18 @@ impl Watchdog {
         // A recovery carries no cause; a degradation carries the first fault seen.
         let cause = if rank(to) > rank(from) { cause } else { None };
         self.switch(from, to, cause)
+    }
+
+    /// The plan of the mode in force could not be made (the QP failed): this cycle is faulty
+    /// after all. Goes to `MinimumRisk` (nothing is planned; the rest of the safe buffer plays
+    /// out, then the minimum-risk manoeuvre) and restarts the recovery count, so the primary
+    /// comes back only after `K` cycles whose plans can be made again.
+    pub fn plan_failed(&mut self, fault: Fault) -> GuardMode {
+        self.primary_streak = 0;
+        self.backup_streak = 0;
+        self.counters.faulty_cycles += 1;
+        let from = self.mode;
+        self.switch(from, GuardMode::MinimumRisk, Some(fault))
     }
 
     fn switch(&mut self, from: GuardMode, to: GuardMode, cause: Option<Fault>) -> GuardMode {

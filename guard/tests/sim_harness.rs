@@ -103,6 +103,26 @@ fn config_errors_name_the_field() {
 }
 
 #[test]
+fn out_of_range_and_ignored_keys_are_errors_not_hangs() {
+    // t_a_s = 1e5 used to hang `guard sim`, 1e9 to abort on a huge allocation.
+    for t_a in ["1e5", "1e9"] {
+        let e = setup_with(|t| t.replace("t_a_s = 0.02", &format!("t_a_s = {t_a}"))).unwrap_err();
+        assert!(e.to_string().contains("t_a_s"), "{e}");
+    }
+    // A delay in [guard] would be ignored (every mode sets its own): refused, naming the key.
+    let e = setup_with(|t| t.replace("[guard]\n", "[guard]\ndelay = \"wat\"\n")).unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("guard.delay") && msg.contains("wat"), "{msg}");
+    let e = setup_with(|t| t.replace("dt_s = 0.04", "dt_s = 1e6")).unwrap_err();
+    assert!(e.to_string().contains("dt_s = 1e6"), "{e}");
+    let e = setup_with(|t| t.replace("r_ac = 0.001", "r_ac = 1e300")).unwrap_err();
+    assert!(e.to_string().contains("r_ac = 1e300"), "{e}");
+    let e = setup_with(|t| t.replace("[guard.sim]\n", "[guard.sim]\nrecord_period_s = 1e9\n"))
+        .unwrap_err();
+    assert!(e.to_string().contains("guard.sim.record_period_s"), "{e}");
+}
+
+#[test]
 fn modes_parse_with_clear_errors() {
     assert_eq!(
         Mode::parse_list("ideal, influence,ideal").unwrap(),

@@ -233,12 +233,36 @@ pub struct GuardTelemetry {
     pub clamped_commands: u64,
     /// Name of the policy whose plan is being executed (UTF-8, NUL-padded).
     pub active_policy: [u8; POLICY_NAME_CAPACITY],
+    /// Bit set of `GuardTelemetry::FAULT_*`: the faults seen this cycle.
+    pub faults: u32,
+    pub _pad: u32,
 }
 
 impl GuardTelemetry {
     pub const QP_SOLVED: u32 = 0;
     pub const QP_ALMOST_SOLVED: u32 = 1;
     pub const QP_FAILED: u32 = 2;
+
+    /// The policy planned with (or probed) failed: timeout, dead, invalid or cannot act.
+    pub const FAULT_POLICY: u32 = 1 << 0;
+    /// The cycle overran its deadline.
+    pub const FAULT_CYCLE_OVERRUN: u32 = 1 << 1;
+    /// The plant state was older than the stale bound.
+    pub const FAULT_STALE_STATE: u32 = 1 << 2;
+    /// The plant state was not finite.
+    pub const FAULT_INVALID_STATE: u32 = 1 << 3;
+    /// The plant's stamp or sequence number went back (a restart): resynchronised.
+    pub const FAULT_PLANT_EPOCH: u32 = 1 << 4;
+    /// The plant state was stamped in the future beyond the tolerance.
+    pub const FAULT_FUTURE_STATE: u32 = 1 << 5;
+    /// The plant state jumped implausibly (position, speed, yaw) or was out of bounds.
+    pub const FAULT_IMPLAUSIBLE_STATE: u32 = 1 << 6;
+    /// The Plan-B QP found no solution: nothing was planned this cycle.
+    pub const FAULT_QP_FAILED: u32 = 1 << 7;
+    /// No new plant state for the configured timeout: the plant is gone.
+    pub const FAULT_PLANT_LOST: u32 = 1 << 8;
+    /// The guard's clock resynchronised on a new plant timebase this cycle.
+    pub const FAULT_CLOCK_RESYNC: u32 = 1 << 9;
 
     /// The active policy's name, up to the first NUL (lossy on invalid UTF-8).
     pub fn active_policy_name(&self) -> String {
@@ -320,7 +344,7 @@ mod tests {
 
     #[test]
     fn guard_telemetry_layout() {
-        assert_eq!(size_of::<GuardTelemetry>(), 160);
+        assert_eq!(size_of::<GuardTelemetry>(), 168);
         assert_eq!(align_of::<GuardTelemetry>(), 8);
         assert_eq!(offset_of!(GuardTelemetry, cycle_id), 0);
         assert_eq!(offset_of!(GuardTelemetry, state_stamp_ns), 8);
@@ -340,6 +364,8 @@ mod tests {
         assert_eq!(offset_of!(GuardTelemetry, late_plans), 112);
         assert_eq!(offset_of!(GuardTelemetry, clamped_commands), 120);
         assert_eq!(offset_of!(GuardTelemetry, active_policy), 128);
+        assert_eq!(offset_of!(GuardTelemetry, faults), 160);
+        assert_eq!(offset_of!(GuardTelemetry, _pad), 164);
     }
 
     #[test]

@@ -11,7 +11,16 @@ use serde::{Deserialize, Serialize};
 
 use crate::compute_delay::{DelayModel, DelayModelError};
 use crate::events::EventConfig;
+pub use crate::sim::MAX_T_A_S;
 use crate::sim::{InitialState, Plant, PlantConfig, SensorNoise, SimError, MAX_DYNAMIC_SUBSTEP_S};
+
+/// The longest run a scenario may ask for, simulated seconds (a bound, so a typo cannot ask
+/// for centuries).
+pub const MAX_DURATION_S: f64 = 1e5;
+/// The most laps a scenario may ask for.
+pub const MAX_LAPS: u32 = 1000;
+/// The fastest cruise a scenario may ask for, m/s (540 km/h).
+pub const MAX_SPEED_MPS: f64 = 150.0;
 use crate::track::{Track, TrackError};
 use crate::vehicle::{ModelKind, Pacejka, VehicleError, VehicleParams};
 
@@ -331,10 +340,10 @@ impl Scenario {
             _ => return Err(invalid("track", "give exactly one of `builtin` or `path`")),
         }
         let vehicle = self.vehicle.params()?;
-        if !(self.t_a_s.is_finite() && self.t_a_s >= 0.0) {
+        if !(self.t_a_s.is_finite() && (0.0..=MAX_T_A_S).contains(&self.t_a_s)) {
             return Err(invalid(
                 "t_a_s",
-                format!("must be finite and non-negative, got {}", self.t_a_s),
+                format!("must be in [0, {MAX_T_A_S}] s, got {}", self.t_a_s),
             ));
         }
         let max_step = match vehicle.model {
@@ -358,21 +367,23 @@ impl Scenario {
                 other => ScenarioError::Delay(other),
             })?;
         }
-        for (name, v) in [
-            ("position_m", self.sensor_noise.position_m),
-            ("yaw_rad", self.sensor_noise.yaw_rad),
-            ("speed_mps", self.sensor_noise.speed_mps),
+        // Standard deviations; the upper bounds are far beyond any sensor worth the name.
+        for (name, v, max) in [
+            ("position_m", self.sensor_noise.position_m, 10.0),
+            ("yaw_rad", self.sensor_noise.yaw_rad, 1.0),
+            ("speed_mps", self.sensor_noise.speed_mps, 10.0),
             (
                 "lateral_velocity_mps",
                 self.sensor_noise.lateral_velocity_mps,
+                10.0,
             ),
-            ("yaw_rate_radps", self.sensor_noise.yaw_rate_radps),
-            ("steering_rad", self.sensor_noise.steering_rad),
+            ("yaw_rate_radps", self.sensor_noise.yaw_rate_radps, 10.0),
+            ("steering_rad", self.sensor_noise.steering_rad, 1.0),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
+            if !(v.is_finite() && (0.0..=max).contains(&v)) {
                 return Err(invalid(
                     format!("sensor_noise.{name}"),
-                    format!("must be finite and non-negative, got {v}"),
+                    format!("must be in [0, {max}], got {v}"),
                 ));
             }
         }
@@ -380,20 +391,37 @@ impl Scenario {
             return Err(invalid("duration_s", "give `duration_s`, `laps`, or both"));
         }
         if let Some(d) = self.duration_s {
-            if !(d.is_finite() && d > 0.0) {
+            if !(d.is_finite() && d > 0.0 && d <= MAX_DURATION_S) {
                 return Err(invalid(
                     "duration_s",
-                    format!("must be positive and finite, got {d}"),
+                    format!("must be in (0, {MAX_DURATION_S}] s, got {d}"),
                 ));
             }
         }
-        if self.laps == Some(0) {
-            return Err(invalid("laps", "must be at least 1"));
+        if let Some(l) = self.laps {
+            if !(1..=MAX_LAPS).contains(&l) {
+                return Err(invalid("laps", format!("must be 1..={MAX_LAPS}, got {l}")));
+            }
         }
-        if !(self.target_speed_mps.is_finite() && self.target_speed_mps > 0.0) {
+        if !(self.target_speed_mps.is_finite()
+            && self.target_speed_mps > 0.0
+            && self.target_speed_mps <= MAX_SPEED_MPS)
+        {
             return Err(invalid(
                 "target_speed_mps",
-                format!("must be positive and finite, got {}", self.target_speed_mps),
+                format!(
+                    "must be in (0, {MAX_SPEED_MPS}] m/s, got {}",
+                    self.target_speed_mps
+                ),
+            ));
+        }
+        if self.initial.speed_mps.is_nan() || self.initial.speed_mps > MAX_SPEED_MPS {
+            return Err(invalid(
+                "initial.speed_mps",
+                format!(
+                    "must be in [0, {MAX_SPEED_MPS}] m/s, got {}",
+                    self.initial.speed_mps
+                ),
             ));
         }
         self.initial.validate()?;

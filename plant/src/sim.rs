@@ -20,6 +20,11 @@ use crate::vehicle::{ModelKind, VehicleError, VehicleParams};
 
 const NS_PER_S: f64 = 1e9;
 
+/// The longest actuator command-processing delay `t_a` a plant accepts, s. Real actuators
+/// are tens of milliseconds; the queue holds `t_a` of commands, so the bound also bounds its
+/// memory.
+pub const MAX_T_A_S: f64 = 1.0;
+
 /// Largest substep of the dynamic model (the 1 kHz the model is built and tested for).
 pub const MAX_DYNAMIC_SUBSTEP_S: f64 = 1e-3;
 
@@ -203,10 +208,10 @@ impl Plant {
         initial: InitialState,
     ) -> Result<Plant, SimError> {
         vehicle.validate()?;
-        if !(cfg.t_a_s.is_finite() && cfg.t_a_s >= 0.0) {
+        if !(cfg.t_a_s.is_finite() && (0.0..=MAX_T_A_S).contains(&cfg.t_a_s)) {
             return Err(SimError::Config {
                 field: "t_a_s".into(),
-                reason: format!("must be finite and non-negative, got {}", cfg.t_a_s),
+                reason: format!("must be in [0, {MAX_T_A_S}] s, got {}", cfg.t_a_s),
             });
         }
         let max_step = match vehicle.model {

@@ -123,6 +123,12 @@ fn scenario_errors_name_the_field() {
         ),
         ("", "[compute_delay]\nkind = \"quantum\"", "quantum"),
         ("", "[sensor_noise]\nyaw_rad = -0.1", "sensor_noise.yaw_rad"),
+        (
+            "",
+            "[sensor_noise]\nposition_m = 1e9",
+            "sensor_noise.position_m",
+        ),
+        ("", "[initial]\nspeed_mps = 1e6", "initial.speed_mps"),
         ("", "[initial]\nspeed_mps = -1.0", "initial.speed_mps"),
         ("", "[initial]\nx_m = 1.0\ny_m = 2.0", "initial.yaw_rad"),
         (
@@ -199,6 +205,17 @@ fn scenario_range_errors_name_the_field() {
             "t_a_s = 0.02",
             "t_a_s = 0.02\nsubstep_s = 0.01",
             "substep_s",
+        ),
+        // Values that used to hang or abort a run (a queue of t_a of commands, a buffer of
+        // exabytes) or ask for centuries of simulation.
+        ("t_a_s = 0.02", "t_a_s = 1e5", "t_a_s"),
+        ("t_a_s = 0.02", "t_a_s = 1e9", "t_a_s"),
+        ("duration_s = 10.0", "duration_s = 1e12", "duration_s"),
+        ("duration_s = 10.0", "laps = 100000", "laps"),
+        (
+            "target_speed_mps = 10.0",
+            "target_speed_mps = 1e6",
+            "target_speed_mps",
         ),
     ];
     for &(from, to, field) in cases {

@@ -14,6 +14,15 @@ pub mod synth;
 
 use clap::{Parser, Subcommand};
 
+/// An error that ends `guard` with its own exit status (docs/live.md lists them): the message
+/// is printed like any error, the status is `code` instead of 1.
+#[derive(Debug, thiserror::Error)]
+#[error("{message}")]
+pub struct Exit {
+    pub code: u8,
+    pub message: String,
+}
+
 /// delayguard: the delay-aware safety sidecar.
 #[derive(Debug, Parser)]
 #[command(name = "guard", version, about)]

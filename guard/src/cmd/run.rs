@@ -159,7 +159,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         print_summary(&summary);
     }
+    if summary.reason == StopReason::PlantLost {
+        return Err(super::Exit {
+            code: guard::live::service::EXIT_PLANT_LOST,
+            message: format!(
+                "the plant is lost: no new state for run.plant_timeout_s = {} s (set run.on_plant_lost = \"wait\" to keep waiting)",
+                cfg_timeout(&summary)
+            ),
+        }
+        .into());
+    }
     Ok(())
+}
+
+fn cfg_timeout(s: &RunSummary) -> String {
+    s.plant_timeout_s.to_string()
 }
 
 fn mode_name(m: GuardMode) -> &'static str {
@@ -183,7 +197,20 @@ fn proc_status_mb(field: &str) -> Option<f64> {
 pub fn summary_json(s: &RunSummary) -> serde_json::Value {
     serde_json::json!({
         "peak_rss_mb": proc_status_mb("VmHWM:"),
-        "reason": match s.reason { StopReason::Requested => "signal", StopReason::Duration => "duration" },
+        "reason": match s.reason {
+            StopReason::Requested => "signal",
+            StopReason::Duration => "duration",
+            StopReason::PlantLost => "plant_lost",
+        },
+        "clock_resyncs": s.clock_resyncs,
+        "plant_lost": s.plant_lost,
+        "state_faults": {
+            "invalid": s.state_faults.invalid,
+            "epoch_changes": s.state_faults.epoch_changes,
+            "future": s.state_faults.future,
+            "implausible": s.state_faults.implausible,
+            "stale": s.state_faults.stale,
+        },
         "cycles": s.cycles,
         "fallbacks": s.fallbacks,
         "final_mode": mode_name(s.final_mode),
@@ -227,6 +254,13 @@ fn print_summary(s: &RunSummary) {
         s.qp_failures,
         s.overrun_cycles
     );
+    let f = &s.state_faults;
+    if f.invalid + f.epoch_changes + f.future + f.implausible + f.stale + s.clock_resyncs > 0 {
+        println!(
+            "  refused plant states: {} stale, {} not finite, {} epoch changes, {} stamped in the future, {} implausible; clock resynchronised {} times",
+            f.stale, f.invalid, f.epoch_changes, f.future, f.implausible, s.clock_resyncs
+        );
+    }
     println!(
         "  pre-compensator: {} ticks, {} commands sent, {} missed, {} non-finite replaced, {} send errors",
         s.ticks.ticks, s.ticks.commands_sent, s.ticks.missed_ticks, s.ticks.non_finite, s.ticks.sink_errors

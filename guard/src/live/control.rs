@@ -465,6 +465,48 @@ mod tests {
         assert_eq!(core.delay_spec(), "constant:0.02");
     }
 
+    #[test]
+    fn weights_that_would_switch_plan_b_off_are_refused_and_leave_the_core_as_it_was() {
+        let (mut core, mut fake, clock, state) = setup();
+        let before = core.config().clone();
+        for (key, value) in [
+            ("r_ac", 1e300),
+            ("q_ac", 1e308),
+            ("q_ac", 0.0),
+            ("r_ac", f64::NAN),
+            ("q_ac", f64::INFINITY),
+        ] {
+            let reply = handle(
+                ControlRequest::SetParameter {
+                    key: key.into(),
+                    value: ParamValue::Float(value),
+                },
+                &mut core,
+                &mut fake,
+                Some(&state),
+                &clock,
+                1,
+            )
+            .reply;
+            match reply {
+                ControlReply::Refused { reason } => {
+                    assert!(reason.contains(&format!("{key} = ")), "{key}: {reason}");
+                    assert!(reason.contains("must be a number in ["), "{key}: {reason}");
+                }
+                r => panic!("{key} = {value}: {r:?}"),
+            }
+        }
+        assert_eq!(core.config(), &before);
+        // The QP still solves: the core plans in Primary mode.
+        let s = VehicleState {
+            stamp_ns: clock.now_ns(),
+            ..state
+        };
+        let r = core.cycle(&s, &clock);
+        assert_eq!(r.mode, ipc_schema::GuardMode::Primary);
+        assert_eq!(r.telemetry.qp_status, ipc_schema::GuardTelemetry::QP_SOLVED);
+    }
+
     fn request_strategy() -> impl proptest::strategy::Strategy<Value = ControlRequest> {
         use proptest::prelude::*;
         let name = prop_oneof![

@@ -19,6 +19,22 @@
 //! the car stands or `run.brake_on_exit_s` has passed (control requests other than `GetStatus`
 //! are refused meanwhile); then it stops the pre-compensator (the plant's own timeout brakes
 //! whatever is left).
+//!
+//! # What cannot stop the loop (issue 9, items 2 and 3)
+//!
+//! - Cycles are paced on the local monotonic clock, never on the plant clock, and no wait is
+//!   longer than one period: a plant clock that stands still or jumps changes what is planned,
+//!   never whether cycles happen, and a stop request is seen within one cycle.
+//! - The plant clock resynchronises on a plant restart or a persistent jump of the plant's
+//!   time ([`super::plant_clock`]); the loop then moves the core's buffer with it
+//!   ([`GuardCore::rebase_time`]), logs it, and flags it in telemetry (`FAULT_CLOCK_RESYNC`) and
+//!   the flight record. The core refuses the states that do not fit (`guard::state_check`).
+//! - **A dead plant is an alarm.** No new state for `run.plant_timeout_s`: the plant is lost
+//!   (`FAULT_PLANT_LOST` in telemetry, a `plant lost` fault and event in the flight record, an
+//!   error in the log). With `run.on_plant_lost = "exit"` (the default) the run ends at once
+//!   with [`StopReason::PlantLost`] (`guard run` exits with [`EXIT_PLANT_LOST`]); with `"wait"`
+//!   the guard keeps cycling in the minimum-risk manoeuvre until the plant is back. A stop
+//!   request while the plant is lost ends the run without waiting out `brake_on_exit_s`.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -26,15 +42,15 @@ use std::time::{Duration, Instant};
 use ipc_schema::transport::{
     ControlServer, StateSubscriber, TelemetryPublisher, TransportError, Wake,
 };
-use ipc_schema::{Domain, GuardMode, VehicleState};
+use ipc_schema::{Domain, GuardMode, GuardTelemetry, VehicleState};
 
 use super::command_sink::IpcCommandSink;
 use super::control::{self, Connector};
-use super::plant_clock::PlantClock;
+use super::plant_clock::{ClockEvent, PlantClock};
 use super::policy_client::IpcPolicy;
 use super::ports;
-use crate::clock::{secs_to_ns, Clock, MonotonicClock};
-use crate::config::{ConfigError, RunConfig};
+use crate::clock::{Clock, MonotonicClock};
+use crate::config::{ConfigError, OnPlantLost, RunConfig};
 use crate::core::{CycleReport, GuardCore};
 use crate::policy::Policy;
 use crate::precompensator::{
@@ -74,7 +90,12 @@ pub enum StopReason {
     Requested,
     /// `run.duration_s` elapsed.
     Duration,
+    /// No new plant state for `run.plant_timeout_s` (and `run.on_plant_lost = "exit"`).
+    PlantLost,
 }
+
+/// `guard run`'s exit status when the run ended because the plant was lost.
+pub const EXIT_PLANT_LOST: u8 = 3;
 
 /// A finished run.
 #[derive(Debug, Clone)]
@@ -96,6 +117,14 @@ pub struct RunSummary {
     /// Speed of the last state seen.
     pub final_speed_mps: f64,
     pub control_requests: u64,
+    /// Times the plant clock resynchronised on a new plant timebase.
+    pub clock_resyncs: u64,
+    /// Times the plant was lost (no new state for `run.plant_timeout_s`).
+    pub plant_lost: u64,
+    /// `run.plant_timeout_s`.
+    pub plant_timeout_s: f64,
+    /// Refused plant states, by kind.
+    pub state_faults: crate::state_check::StateCheckCounters,
     pub record: Option<(std::path::PathBuf, u64)>,
 }
 
@@ -135,6 +164,7 @@ pub struct LiveGuard {
     pre: Option<PrecompensatorHandle>,
     recorder: Option<Recorder>,
     latest: VehicleState,
+    resyncs: u64,
 }
 
 impl LiveGuard {
@@ -177,7 +207,14 @@ impl LiveGuard {
             None => None,
         };
         let core = GuardCore::new(cfg.guard.clone(), Box::new(primary), backup)?;
-        let clock = PlantClock::new(MonotonicClock::new(), cfg.run.clock_window_s);
+        // Samples ahead of the clock by more than the core's future tolerance are not used,
+        // and samples as far behind as a stale state are followed after one window.
+        let clock = PlantClock::with_tolerances(
+            MonotonicClock::new(),
+            cfg.run.clock_window_s,
+            cfg.guard.state_check.future_tolerance_s,
+            cfg.guard.stale_state_s,
+        );
 
         // The first state sets the clock.
         let service = domain.services().plant_state();
@@ -198,7 +235,7 @@ impl LiveGuard {
             }
             std::thread::sleep(Duration::from_millis(1));
         };
-        clock.observe(first.stamp_ns);
+        clock.observe_state(first.stamp_ns, first.seq);
         tracing::info!(stamp_ns = first.stamp_ns, "plant found; clock set");
 
         let mut guard = Self {
@@ -219,6 +256,7 @@ impl LiveGuard {
             connector,
             pre: None,
             latest: first,
+            resyncs: 0,
         };
         guard.wait_for_primary(stop)?;
 
@@ -244,7 +282,7 @@ impl LiveGuard {
         while started.elapsed().as_secs_f64() <= self.cfg.policy.wait_for_primary_s
             && !stop.load(Ordering::Acquire)
         {
-            self.take_latest_state()?;
+            self.take_latest_state(&mut None)?;
             let state = self.latest;
             match self.probe_primary(&state) {
                 Ok(()) => {
@@ -276,14 +314,35 @@ impl LiveGuard {
             .map_err(|f| f.to_string())
     }
 
-    fn take_latest_state(&mut self) -> Result<bool, LiveError> {
-        match self.state_sub.latest()? {
-            Some(s) => {
-                self.clock.observe(s.stamp_ns);
-                self.latest = s;
-                Ok(true)
+    /// Takes the newest plant state, if a new one came; feeds the clock and follows a
+    /// resynchronisation (the event goes to `event` for the flight record).
+    fn take_latest_state(&mut self, event: &mut Option<String>) -> Result<Fresh, LiveError> {
+        let Some(s) = self.state_sub.latest()? else {
+            return Ok(Fresh::No);
+        };
+        let e = self.clock.observe_state(s.stamp_ns, s.seq);
+        self.latest = s;
+        match e {
+            ClockEvent::Resynced { shift_ns, cause } => {
+                self.core.rebase_time(shift_ns);
+                self.resyncs += 1;
+                let line = format!(
+                    "clock resynchronised: {cause}, plant time moved {:+.3} s",
+                    shift_ns as f64 * 1e-9
+                );
+                tracing::warn!(seq = s.seq, stamp_ns = s.stamp_ns, "{line}");
+                append(event, line);
+                Ok(Fresh::Resynced)
             }
-            None => Ok(false),
+            ClockEvent::Ahead { ahead_ns } => {
+                tracing::debug!(ahead_ns, "plant state ahead of the clock; not used for it");
+                Ok(Fresh::Yes)
+            }
+            ClockEvent::Behind { behind_ns } => {
+                tracing::debug!(behind_ns, "plant state behind the clock; not used for it");
+                Ok(Fresh::Yes)
+            }
+            ClockEvent::Synced | ClockEvent::Tracked => Ok(Fresh::Yes),
         }
     }
 
@@ -302,10 +361,12 @@ impl LiveGuard {
         stop: &AtomicBool,
         mut observer: impl FnMut(&CycleView<'_>),
     ) -> Result<RunSummary, LiveError> {
-        let dt_ns = secs_to_ns(self.cfg.guard.dt_s);
-        let duration_ns = secs_to_ns(self.cfg.run.duration_s);
+        let dt = Duration::from_secs_f64(self.cfg.guard.dt_s);
+        let duration = Duration::from_secs_f64(self.cfg.run.duration_s);
+        let plant_timeout = Duration::from_secs_f64(self.cfg.run.plant_timeout_s);
+        let exit_on_plant_lost = self.cfg.run.on_plant_lost == OnPlantLost::Exit;
         let started = Instant::now();
-        let mut next_ns = self.clock.now_ns();
+        let mut next_cycle = started;
         let mut pending_event: Option<String> = None;
         let mut tc = Vec::with_capacity(4096);
         let mut overruns = 0u64;
@@ -314,19 +375,21 @@ impl LiveGuard {
         let mut since_flush = 0u64;
         let brake_limit = Duration::from_secs_f64(self.cfg.run.brake_on_exit_s);
         let mut stopping: Option<(StopReason, Instant)> = None;
+        let mut last_fresh = Instant::now();
+        let mut lost = false;
+        let mut lost_count = 0u64;
         let reason = loop {
             match stopping {
                 None => {
                     let why = if stop.load(Ordering::Acquire) {
                         Some(StopReason::Requested)
-                    } else if duration_ns > 0 && started.elapsed().as_nanos() as u64 >= duration_ns
-                    {
+                    } else if !duration.is_zero() && started.elapsed() >= duration {
                         Some(StopReason::Duration)
                     } else {
                         None
                     };
                     if let Some(why) = why {
-                        if brake_limit.is_zero() {
+                        if brake_limit.is_zero() || lost {
                             break why;
                         }
                         self.begin_stop(&mut pending_event);
@@ -338,6 +401,10 @@ impl LiveGuard {
                         tracing::info!("the vehicle stands");
                         break why;
                     }
+                    if lost {
+                        tracing::warn!("the plant is lost; not waiting for the vehicle to stand");
+                        break why;
+                    }
                     if since.elapsed() >= brake_limit {
                         tracing::warn!(
                             speed_mps = self.latest.speed_mps,
@@ -347,22 +414,48 @@ impl LiveGuard {
                     }
                 }
             }
-            // Between cycles: serve the control plane until the next cycle is due.
+            // Between cycles: serve the control plane until the next cycle is due (local time:
+            // never longer than one period, whatever the plant clock does).
             loop {
                 requests += self.serve_control(&mut pending_event, stopping.is_some())? as u64;
-                let now = self.clock.now_ns();
-                if now >= next_ns || (stopping.is_none() && stop.load(Ordering::Acquire)) {
+                let now = Instant::now();
+                if now >= next_cycle || (stopping.is_none() && stop.load(Ordering::Acquire)) {
                     break;
                 }
-                let wait = Duration::from_nanos((next_ns - now).min(5_000_000));
-                self.control.wait(wait)?;
+                self.control
+                    .wait((next_cycle - now).min(Duration::from_millis(5)))?;
             }
             if stopping.is_none() && stop.load(Ordering::Acquire) {
                 continue;
             }
-            self.take_latest_state()?;
+            let fresh = self.take_latest_state(&mut pending_event)?;
+            if fresh != Fresh::No {
+                last_fresh = Instant::now();
+                if lost {
+                    lost = false;
+                    let line = "plant back: a new state arrived".to_string();
+                    tracing::warn!("{line}");
+                    append(&mut pending_event, line);
+                }
+            } else if !lost && last_fresh.elapsed() >= plant_timeout {
+                lost = true;
+                lost_count += 1;
+                let line = format!(
+                    "plant lost: no new plant state for {:.2} s (run.plant_timeout_s = {})",
+                    last_fresh.elapsed().as_secs_f64(),
+                    self.cfg.run.plant_timeout_s
+                );
+                tracing::error!("{line}");
+                append(&mut pending_event, line);
+            }
             let cycle_start = self.clock.now_ns();
-            let report = self.core.cycle(&self.latest, &self.clock);
+            let mut report = self.core.cycle(&self.latest, &self.clock);
+            if lost {
+                report.telemetry.faults |= GuardTelemetry::FAULT_PLANT_LOST;
+            }
+            if fresh == Fresh::Resynced {
+                report.telemetry.faults |= GuardTelemetry::FAULT_CLOCK_RESYNC;
+            }
             if let Err(e) = self.telemetry.publish(&report.telemetry) {
                 tracing::warn!(error = %e, "telemetry not published");
             }
@@ -381,7 +474,7 @@ impl LiveGuard {
             }
             let ticks = self.ticks();
             if let Some(rec) = self.recorder.as_mut() {
-                let record = cycle_record(
+                let mut record = cycle_record(
                     cycle_start,
                     &self.latest,
                     &report,
@@ -389,9 +482,20 @@ impl LiveGuard {
                     &ticks,
                     pending_event.take(),
                 );
-                // Flushed about once a second, so a killed guard loses at most that much.
+                if lost {
+                    let why = format!(
+                        "plant lost (no new state for {:.2} s)",
+                        last_fresh.elapsed().as_secs_f64()
+                    );
+                    record.fault = Some(match record.fault.take() {
+                        Some(f) => format!("{why}; {f}"),
+                        None => why,
+                    });
+                }
+                // Flushed about once a second (and when the plant is lost), so a killed guard
+                // loses at most that much.
                 since_flush += 1;
-                let flush = since_flush >= flush_every;
+                let flush = since_flush >= flush_every || lost;
                 if flush {
                     since_flush = 0;
                 }
@@ -411,12 +515,15 @@ impl LiveGuard {
                 ticks,
                 elapsed_s: started.elapsed().as_secs_f64(),
             });
-            next_ns = next_ns.saturating_add(dt_ns);
-            let now = self.clock.now_ns();
-            if now > next_ns.saturating_add(dt_ns) {
+            if lost && exit_on_plant_lost {
+                break StopReason::PlantLost;
+            }
+            next_cycle += dt;
+            let now = Instant::now();
+            if now > next_cycle + dt {
                 // More than a period behind: skip the missed cycles instead of bunching them.
                 overruns += 1;
-                next_ns = now;
+                next_cycle = now;
             }
         };
         if let Some(pre) = self.pre.take() {
@@ -456,6 +563,10 @@ impl LiveGuard {
             tc_p99_s: q(0.99),
             final_speed_mps: self.latest.speed_mps,
             control_requests: requests,
+            clock_resyncs: self.resyncs,
+            plant_lost: lost_count,
+            plant_timeout_s: self.cfg.run.plant_timeout_s,
+            state_faults: self.core.state_check_counters(),
             record,
         })
     }
@@ -522,6 +633,23 @@ impl LiveGuard {
 
 /// Below this speed the vehicle stands, m/s.
 const STANDSTILL_MPS: f64 = 0.1;
+
+/// Whether [`LiveGuard::take_latest_state`] found a new state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fresh {
+    No,
+    Yes,
+    /// A new state, on which the clock resynchronised.
+    Resynced,
+}
+
+/// Appends a line to a pending flight-record event.
+fn append(event: &mut Option<String>, line: String) {
+    *event = Some(match event.take() {
+        Some(prev) => format!("{prev}; {line}"),
+        None => line,
+    });
+}
 
 /// A policy's steering with braking instead of its acceleration (the controlled stop at the
 /// end of a run).

@@ -15,7 +15,7 @@
 //! | `accel_min_mps2`, `accel_max_mps2` | `-brake_max_mps2`, `accel_max_mps2` of the vehicle |
 //! | `friction_mu` | the vehicle's `mu * min(D_front, D_rear)` (its tyres' friction limit) |
 //! | `mrm_decel_mps2` | the core's default, capped at the vehicle's braking |
-//! | `delay` | set per mode (see [`Mode`]); a value here is ignored |
+//! | `delay` | set per mode (see [`Mode`]); giving it here is an error (it would be ignored): set `[guard.sim] influence`, `calibrated` or `constant_bound_s` |
 //!
 //! Anything else keeps `GuardConfig`'s defaults. Setting a field overrides the derivation, e.g.
 //! `model.k_delta_per_s = 24.0` makes the guard's lag model wrong on purpose (the sweep's
@@ -286,7 +286,7 @@ impl SimSetup {
 
     fn validate(&self) -> Result<(), SimError> {
         let s = &self.settings;
-        let positive = [
+        let mut values = vec![
             (
                 "guard.sim.precompensator_period_s",
                 s.precompensator_period_s,
@@ -298,29 +298,20 @@ impl SimSetup {
                 s.ideal_steering_rate_max_radps,
             ),
             ("guard.sim.runoff_m", s.runoff_m),
+            ("guard.sim.constant_bound_s", self.constant_bound_s),
         ];
-        for (f, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(field(f, format!("must be a finite number > 0, got {v}")));
-            }
-        }
         if let Some(p) = s.cycle_period_s {
-            if !(p.is_finite() && p > 0.0) {
-                return Err(field(
-                    "guard.sim.cycle_period_s",
-                    format!("must be a finite number > 0, got {p}"),
-                ));
-            }
+            values.push(("guard.sim.cycle_period_s", p));
         }
-        if !(self.constant_bound_s.is_finite() && self.constant_bound_s >= 0.0) {
-            return Err(field(
-                "guard.sim.constant_bound_s",
-                format!(
-                    "must be a finite number >= 0, got {}",
-                    self.constant_bound_s
-                ),
-            ));
-        }
+        crate::ranges::check_all(crate::ranges::SIM, &values).map_err(|e| SimError::Field {
+            field: e.key.to_string(),
+            reason: format!(
+                "must be {} in {}, got {}",
+                e.what,
+                e.range,
+                crate::ranges::show(e.value)
+            ),
+        })?;
         // Each mode's estimator must build (the error names the spec).
         for m in [
             Mode::Constant,
@@ -401,6 +392,14 @@ pub fn guard_config(
     let mut settings = SimSettings::default();
     if let Some(table) = table {
         let mut user = table.clone();
+        if let Some(d) = user.get("delay") {
+            return Err(field(
+                "guard.delay",
+                format!(
+                    "{d} is not used: guard sim sets the estimator per mode; use [guard.sim] influence, calibrated or constant_bound_s"
+                ),
+            ));
+        }
         if let Some(sim) = user.remove("sim") {
             settings = sim
                 .try_into()
@@ -413,7 +412,7 @@ pub fn guard_config(
             .try_into()
             .map_err(|e: toml::de::Error| ConfigError::Toml(e))?;
     }
-    // A plain number per mode; the table's own `delay` has no meaning here.
+    // Set per mode.
     cfg.delay = "none".into();
     cfg.validate()?;
     Ok((cfg, settings))

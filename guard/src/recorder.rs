@@ -1,15 +1,33 @@
-//! The flight recorder: one record per guard cycle, as a bincode stream.
+//! The flight recorder: one record per guard cycle, in checksummed frames.
 //!
-//! # File format
+//! # File format (version 2)
 //!
-//! A [`RecordHeader`] and then [`CycleRecord`]s, each encoded with `bincode` 2 (serde, standard
-//! configuration) back to back, with nothing in between. A file cut short by a crash reads up to
-//! its last complete record ([`Replay::truncated`] says so). The header's `format_version`
-//! changes whenever a record's fields change.
+//! A sequence of frames. Each frame is
+//!
+//! ```text
+//! length   u32, little endian: bytes of the payload, at most MAX_FRAME_BYTES (1 MiB)
+//! crc32    u32, little endian: CRC-32 (IEEE) of the payload
+//! payload  `length` bytes: bincode 2 (serde, standard configuration)
+//! ```
+//!
+//! The first frame's payload is a [`RecordHeader`] (magic, format version, the run's
+//! configuration); every further frame is one [`CycleRecord`]. The header's `format_version`
+//! changes whenever the framing or a record's fields change.
+//!
+//! # Reading damaged files (issue 9, item 5)
+//!
+//! A reader never trusts a length or a payload it has not checked: a length beyond the bound
+//! is not allocated, a payload whose checksum does not match is not decoded, and bincode
+//! decodes with the same bound. [`Replay::read`] never fails on a damaged body: it keeps every
+//! frame that checks, reports the first bad one ([`Replay::damage`]: its index, byte offset and
+//! what was wrong), skips to the next frame that checks (a frame boundary is found again by
+//! scanning for a bounded length whose checksum matches), and says how many bytes it could
+//! not read. A file cut short by a crash reads up to its last complete record
+//! ([`Replay::truncated`]). Only a file whose header is unreadable is refused.
 //!
 //! `guard replay FILE` prints a [`Summary`] and exports CSV ([`write_csv`]).
 
-use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 use ipc_schema::GuardMode;
@@ -17,8 +35,15 @@ use serde::{Deserialize, Serialize};
 
 /// Written first in every file.
 pub const MAGIC: &str = "delayguard-flight-record";
-/// The version of [`CycleRecord`]'s fields.
-pub const FORMAT_VERSION: u32 = 1;
+/// The version of the framing and of [`CycleRecord`]'s fields.
+pub const FORMAT_VERSION: u32 = 2;
+
+/// The largest payload a frame may declare, bytes (a cycle record is a few hundred bytes, the
+/// header a few kilobytes).
+pub const MAX_FRAME_BYTES: u32 = 1 << 20;
+
+/// Bytes of a frame before its payload: length and checksum.
+pub const FRAME_HEAD_BYTES: usize = 8;
 
 /// The first item of a file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -115,7 +140,81 @@ pub enum RecorderError {
 }
 
 fn bincode_config() -> impl bincode::config::Config {
-    bincode::config::standard()
+    bincode::config::standard().with_limit::<{ MAX_FRAME_BYTES as usize }>()
+}
+
+/// Appends one frame holding `payload` to `out`.
+fn write_frame(out: &mut impl Write, payload: &[u8]) -> std::io::Result<()> {
+    let len = u32::try_from(payload.len())
+        .ok()
+        .filter(|&n| n <= MAX_FRAME_BYTES)
+        .ok_or_else(|| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!(
+                    "a frame of {} bytes exceeds the bound of {MAX_FRAME_BYTES}",
+                    payload.len()
+                ),
+            )
+        })?;
+    out.write_all(&len.to_le_bytes())?;
+    out.write_all(&crc32fast::hash(payload).to_le_bytes())?;
+    out.write_all(payload)
+}
+
+/// What is at a byte offset of a record body.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Frame<'a> {
+    /// A frame that checks: its payload and its total length.
+    Good(&'a [u8], usize),
+    /// The file ends inside the frame (a cut-short write).
+    Short,
+    /// Not a frame that checks; why.
+    Bad(String),
+}
+
+fn frame_at(bytes: &[u8], at: usize) -> Frame<'_> {
+    let rest = &bytes[at..];
+    if rest.len() < FRAME_HEAD_BYTES {
+        return Frame::Short;
+    }
+    let len = u32::from_le_bytes([rest[0], rest[1], rest[2], rest[3]]);
+    let crc = u32::from_le_bytes([rest[4], rest[5], rest[6], rest[7]]);
+    if len > MAX_FRAME_BYTES {
+        return Frame::Bad(format!(
+            "length prefix {len} exceeds the bound of {MAX_FRAME_BYTES} bytes"
+        ));
+    }
+    let end = FRAME_HEAD_BYTES + len as usize;
+    if rest.len() < end {
+        return Frame::Short;
+    }
+    let payload = &rest[FRAME_HEAD_BYTES..end];
+    let actual = crc32fast::hash(payload);
+    if actual != crc {
+        return Frame::Bad(format!(
+            "checksum mismatch (stored {crc:08x}, computed {actual:08x})"
+        ));
+    }
+    Frame::Good(payload, end)
+}
+
+/// The offset of the first frame after `at` that checks and holds a cycle record.
+fn next_good(bytes: &[u8], at: usize) -> Option<usize> {
+    (at + 1..bytes.len()).find(
+        |&k| matches!(frame_at(bytes, k), Frame::Good(p, _) if decode::<CycleRecord>(p).is_ok()),
+    )
+}
+
+fn decode<T: serde::de::DeserializeOwned>(payload: &[u8]) -> Result<T, String> {
+    match bincode::serde::decode_from_slice::<T, _>(payload, bincode_config()) {
+        Ok((v, used)) if used == payload.len() => Ok(v),
+        Ok((_, used)) => Err(format!(
+            "{} bytes left over after the record",
+            payload.len() - used
+        )),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 /// Writes a flight record. Buffered: [`Recorder::flush`] (also on drop) writes it out.
@@ -123,6 +222,8 @@ pub struct Recorder {
     out: BufWriter<std::fs::File>,
     path: PathBuf,
     records: u64,
+    /// The encoding of the record being written (reused: no allocation per cycle once grown).
+    scratch: Vec<u8>,
 }
 
 impl Recorder {
@@ -140,18 +241,24 @@ impl Recorder {
             out: BufWriter::with_capacity(64 * 1024, file),
             path: path.to_owned(),
             records: 0,
+            scratch: Vec::with_capacity(1024),
         };
         r.encode(header)?;
         Ok(r)
     }
 
     fn encode<T: Serialize>(&mut self, v: &T) -> Result<(), RecorderError> {
-        bincode::serde::encode_into_std_write(v, &mut self.out, bincode_config())
-            .map(|_| ())
-            .map_err(|e| RecorderError::Encode {
+        self.scratch.clear();
+        bincode::serde::encode_into_std_write(v, &mut self.scratch, bincode_config()).map_err(
+            |e| RecorderError::Encode {
                 path: self.path.clone(),
                 reason: e.to_string(),
-            })
+            },
+        )?;
+        write_frame(&mut self.out, &self.scratch).map_err(|source| RecorderError::Io {
+            path: self.path.clone(),
+            source,
+        })
     }
 
     pub fn write(&mut self, record: &CycleRecord) -> Result<(), RecorderError> {
@@ -184,13 +291,52 @@ impl Drop for Recorder {
     }
 }
 
+/// The damage found in a flight record's body.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Damage {
+    /// Records read before the first bad frame (so the first bad one is record number
+    /// `first_bad_record`, counting from 0).
+    pub first_bad_record: usize,
+    /// Byte offset of the first bad frame in the file.
+    pub first_bad_offset: u64,
+    /// What was wrong with it.
+    pub reason: String,
+    /// Stretches of unreadable bytes (each followed by a frame that checks again, or by the
+    /// end of the file).
+    pub bad_regions: usize,
+    /// Bytes in those stretches.
+    pub bytes_skipped: u64,
+}
+
+impl std::fmt::Display for Damage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "first bad record #{} at byte {}: {}; {} damaged region(s), {} byte(s) unreadable",
+            self.first_bad_record,
+            self.first_bad_offset,
+            self.reason,
+            self.bad_regions,
+            self.bytes_skipped
+        )
+    }
+}
+
 /// A flight record read back.
 #[derive(Debug, Clone)]
 pub struct Replay {
     pub header: RecordHeader,
+    /// Every record whose frame checks, in file order.
     pub records: Vec<CycleRecord>,
     /// The file ended inside a record (the recorder was killed): `Some(reason)`.
     pub truncated: Option<String>,
+    /// Frames that did not check (corruption), if any: see [`Damage`].
+    pub damage: Option<Damage>,
+}
+
+/// The start of a format-1 file (bincode string: length 24, then the magic).
+fn is_format_1(bytes: &[u8]) -> bool {
+    bytes.first() == Some(&(MAGIC.len() as u8)) && bytes[1..].starts_with(MAGIC.as_bytes())
 }
 
 impl Replay {
@@ -202,14 +348,35 @@ impl Replay {
         Self::from_reader(BufReader::new(file), path)
     }
 
-    /// Reads a record from any buffered reader (`path` is for messages).
-    pub fn from_reader<R: BufRead>(mut r: R, path: &Path) -> Result<Self, RecorderError> {
+    /// Reads a record from any reader (`path` is for messages). See the module docs.
+    pub fn from_reader<R: Read>(mut r: R, path: &Path) -> Result<Self, RecorderError> {
+        let mut bytes = Vec::new();
+        r.read_to_end(&mut bytes)
+            .map_err(|source| RecorderError::Io {
+                path: path.to_owned(),
+                source,
+            })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// Reads a record held in memory (`path` is for messages). See the module docs.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, RecorderError> {
         let not = |reason: String| RecorderError::NotARecord {
             path: path.to_owned(),
             reason,
         };
-        let header: RecordHeader = bincode::serde::decode_from_std_read(&mut r, bincode_config())
-            .map_err(|e| not(format!("header: {e}")))?;
+        if is_format_1(bytes) {
+            return Err(RecorderError::Version {
+                path: path.to_owned(),
+                found: 1,
+            });
+        }
+        let (payload, mut at) = match frame_at(bytes, 0) {
+            Frame::Good(p, n) => (p, n),
+            Frame::Short => return Err(not("header: the file ends inside it".into())),
+            Frame::Bad(why) => return Err(not(format!("header: {why}"))),
+        };
+        let header: RecordHeader = decode(payload).map_err(|e| not(format!("header: {e}")))?;
         if header.magic != MAGIC {
             return Err(not(format!("magic {:?}", header.magic)));
         }
@@ -221,34 +388,51 @@ impl Replay {
         }
         let mut records = Vec::new();
         let mut truncated = None;
-        loop {
-            let at_end = r
-                .fill_buf()
-                .map_err(|source| RecorderError::Io {
-                    path: path.to_owned(),
-                    source,
-                })?
-                .is_empty();
-            if at_end {
-                break;
-            }
-            match bincode::serde::decode_from_std_read::<CycleRecord, _, _>(
-                &mut r,
-                bincode_config(),
-            ) {
-                Ok(rec) => records.push(rec),
-                Err(e) => {
-                    truncated = Some(format!("after record {}: {e}", records.len()));
-                    // Whatever follows cannot be framed: stop here.
-                    let _ = r.read_to_end(&mut Vec::new());
+        let mut damage: Option<Damage> = None;
+        while at < bytes.len() {
+            let why = match frame_at(bytes, at) {
+                Frame::Good(p, n) => match decode::<CycleRecord>(p) {
+                    Ok(rec) => {
+                        records.push(rec);
+                        at += n;
+                        continue;
+                    }
+                    Err(e) => format!("checksum matches but the record does not decode: {e}"),
+                },
+                Frame::Short if next_good(bytes, at).is_none() => {
+                    truncated = Some(format!(
+                        "after record {}: the file ends inside a record ({} byte(s) at byte {at})",
+                        records.len(),
+                        bytes.len() - at
+                    ));
                     break;
                 }
+                // Records follow: the length prefix itself is damaged.
+                Frame::Short => "length prefix runs past the end of the file".to_string(),
+                Frame::Bad(why) => why,
+            };
+            // A bad frame: note it, then go on at the next frame that checks.
+            let next = next_good(bytes, at);
+            let skipped = next.unwrap_or(bytes.len()) - at;
+            let d = damage.get_or_insert(Damage {
+                first_bad_record: records.len(),
+                first_bad_offset: at as u64,
+                reason: why,
+                bad_regions: 0,
+                bytes_skipped: 0,
+            });
+            d.bad_regions += 1;
+            d.bytes_skipped += skipped as u64;
+            match next {
+                Some(k) => at = k,
+                None => break,
             }
         }
         Ok(Self {
             header,
             records,
             truncated,
+            damage,
         })
     }
 }
@@ -296,6 +480,8 @@ pub struct Summary {
     pub distance_m: f64,
     /// The file ended inside a record.
     pub truncated: Option<String>,
+    /// Corrupt frames in the file (see [`Damage`]).
+    pub damage: Option<Damage>,
 }
 
 impl Summary {
@@ -365,6 +551,7 @@ impl Summary {
             final_speed_mps: last.map_or(f64::NAN, |c| c.speed_mps),
             distance_m,
             truncated: replay.truncated.clone(),
+            damage: replay.damage.clone(),
         }
     }
 }
@@ -421,6 +608,13 @@ impl std::fmt::Display for Summary {
         }
         if let Some(t) = &self.truncated {
             writeln!(f, "warning: the record is truncated {t}")?;
+        }
+        if let Some(d) = &self.damage {
+            writeln!(
+                f,
+                "warning: the record is damaged: {d}; the figures above are of the {} record(s) that could be read",
+                self.cycles
+            )?;
         }
         Ok(())
     }
@@ -613,11 +807,140 @@ mod tests {
         ));
         let mut h = RecordHeader::new("d", String::new());
         h.format_version = 99;
-        let bytes = bincode::serde::encode_to_vec(&h, bincode_config()).unwrap();
+        let mut bytes = Vec::new();
+        write_frame(
+            &mut bytes,
+            &bincode::serde::encode_to_vec(&h, bincode_config()).unwrap(),
+        )
+        .unwrap();
         assert!(matches!(
             Replay::from_reader(&bytes[..], p),
             Err(RecorderError::Version { found: 99, .. })
         ));
+        // A format-1 file (unframed bincode) is named as such.
+        let mut v1 = bincode::serde::encode_to_vec(
+            RecordHeader::new("d", String::new()),
+            bincode::config::standard(),
+        )
+        .unwrap();
+        v1.extend_from_slice(&[0; 40]);
+        assert!(matches!(
+            Replay::from_reader(&v1[..], p),
+            Err(RecorderError::Version { found: 1, .. })
+        ));
+    }
+
+    /// Offsets of every frame of a record file: `(start, total length)`.
+    fn frames(bytes: &[u8]) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        let mut at = 0;
+        while at < bytes.len() {
+            let Frame::Good(_, n) = frame_at(bytes, at) else {
+                panic!("bad frame at {at}")
+            };
+            out.push((at, n));
+            at += n;
+        }
+        out
+    }
+
+    #[test]
+    fn every_byte_flip_in_a_record_is_detected_and_no_damaged_value_is_read() {
+        let recs = sample();
+        let (_d, path) = encode_all(&recs);
+        let bytes = std::fs::read(&path).unwrap();
+        let f = frames(&bytes);
+        let body = f[1].0;
+        // 100 flips spread over the records (lengths, checksums and payloads alike).
+        for k in 0..100usize {
+            let at = body + (k * 7919) % (bytes.len() - body);
+            let bit = 1u8 << (k % 8);
+            let mut bad = bytes.clone();
+            bad[at] ^= bit;
+            let back = Replay::from_bytes(&bad, &path).unwrap();
+            // Which record the byte belongs to.
+            let hit = f[1..]
+                .iter()
+                .position(|&(s, n)| at >= s && at < s + n)
+                .unwrap();
+            let d = back
+                .damage
+                .as_ref()
+                .unwrap_or_else(|| panic!("flip {k} at byte {at} not detected"));
+            assert_eq!(d.first_bad_record, hit, "flip at {at}");
+            assert_eq!(d.first_bad_offset, f[hit + 1].0 as u64);
+            // Every other record is read, unchanged.
+            let mut want = recs.clone();
+            want.remove(hit);
+            assert_eq!(back.records, want, "flip at {at}");
+            assert!(back.truncated.is_none());
+            let text = Summary::of(&back).to_string();
+            assert!(text.contains(&format!("first bad record #{hit}")), "{text}");
+        }
+    }
+
+    #[test]
+    fn a_corrupt_length_prefix_allocates_nothing_and_the_rest_is_read() {
+        let recs = sample();
+        let (_d, path) = encode_all(&recs);
+        let bytes = std::fs::read(&path).unwrap();
+        let f = frames(&bytes);
+        for len in [u32::MAX, 1 << 28, MAX_FRAME_BYTES + 1, MAX_FRAME_BYTES] {
+            let mut bad = bytes.clone();
+            let at = f[5].0;
+            bad[at..at + 4].copy_from_slice(&len.to_le_bytes());
+            let back = Replay::from_bytes(&bad, &path).unwrap();
+            let d = back.damage.clone().expect("damage reported");
+            assert_eq!(d.first_bad_record, 4, "{len}");
+            assert_eq!(d.bad_regions, 1);
+            assert_eq!(d.bytes_skipped, f[5].1 as u64);
+            let mut want = recs.clone();
+            want.remove(4);
+            assert_eq!(back.records, want, "{len}");
+            assert!(back.truncated.is_none(), "{len}: {:?}", back.truncated);
+        }
+        // Garbage in the middle: skipped, the records around it read.
+        let mut bad = bytes[..f[10].0].to_vec();
+        bad.extend(std::iter::repeat_n(0xA5u8, 333));
+        bad.extend_from_slice(&bytes[f[10].0..]);
+        let back = Replay::from_bytes(&bad, &path).unwrap();
+        assert_eq!(back.records, recs);
+        let d = back.damage.unwrap();
+        assert_eq!((d.first_bad_record, d.bytes_skipped), (9, 333));
+    }
+
+    #[test]
+    fn any_damage_is_reported_never_a_panic() {
+        use proptest::prelude::*;
+        let recs = sample();
+        let (_d, path) = encode_all(&recs);
+        let bytes = std::fs::read(&path).unwrap();
+        let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig {
+            cases: 64,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed),
+            ..Default::default()
+        });
+        let n = bytes.len();
+        runner
+            .run(
+                &(proptest::collection::vec((0..n, any::<u8>()), 1..20), 0..n),
+                |(edits, cut)| {
+                    let mut bad = bytes.clone();
+                    for (at, v) in edits {
+                        bad[at] = v;
+                    }
+                    bad.truncate(cut.max(1));
+                    if let Ok(back) = Replay::from_bytes(&bad, &path) {
+                        // Whatever is read is a record that was written.
+                        for r in &back.records {
+                            prop_assert!(recs.contains(r));
+                        }
+                        let _ = Summary::of(&back).to_string();
+                    }
+                    Ok(())
+                },
+            )
+            .unwrap();
     }
 
     #[test]
@@ -627,6 +950,7 @@ mod tests {
             header: RecordHeader::new("d", String::new()),
             records: recs.clone(),
             truncated: None,
+            damage: None,
         };
         let s = Summary::of(&replay);
         assert_eq!(s.cycles, 30);

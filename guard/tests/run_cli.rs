@@ -180,6 +180,33 @@ fn replay_prints_a_summary_and_exports_csv() {
     assert_eq!(v["cycles"], 10);
     assert_eq!(v["minimum_risk_cycles"], 4);
 
+    // A flipped byte: the summary of what could be read, the first bad record named, exit 4.
+    let mut bytes = std::fs::read(&path).unwrap();
+    let at = bytes.len() - 50;
+    bytes[at] ^= 0x10;
+    let bad = s.path().join("bad.dgrec");
+    std::fs::write(&bad, &bytes).unwrap();
+    let o = guard(&["replay", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("cycles              9"), "{out}");
+    assert!(out.contains("first bad record #9"), "{out}");
+    assert!(stderr(&o).contains("is damaged"), "{}", stderr(&o));
+    // A corrupt length prefix (it used to ask for 2^60 bytes and abort).
+    let mut bytes = std::fs::read(&path).unwrap();
+    // Frames: u32 length, u32 checksum, payload. Walk to the fourth record's frame.
+    let mut at = 0;
+    for _ in 0..4 {
+        at += 8 + u32::from_le_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
+    }
+    bytes[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    std::fs::write(&bad, &bytes).unwrap();
+    let o = guard(&["replay", bad.to_str().unwrap(), "--json"]);
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["damage"]["first_bad_record"], 3, "{v}");
+    assert_eq!(v["cycles"], 9, "{v}");
+
     let not = s.file("not.dgrec", "just text");
     let o = guard(&["replay", not.to_str().unwrap()]);
     assert!(!o.status.success());

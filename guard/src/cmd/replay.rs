@@ -1,4 +1,9 @@
 //! `guard replay FILE [--csv OUT] [--json]`: a flight record's summary, and its cycles as CSV.
+//!
+//! A damaged record (frames whose checksum or length prefix is bad) is read as far as it can
+//! be: the summary and the CSV cover every record that checks, a warning names the first bad
+//! record, and the exit status is [`EXIT_DAMAGED`] so that scripts notice. A record merely cut
+//! short (the guard was killed) exits 0 with a warning.
 
 use std::path::PathBuf;
 
@@ -23,6 +28,9 @@ pub struct Args {
     pub config: bool,
 }
 
+/// Exit status of `guard replay` on a damaged record (after printing what it could read).
+pub const EXIT_DAMAGED: u8 = 4;
+
 pub fn run(args: Args) -> anyhow::Result<()> {
     match report(args) {
         // `guard replay FILE --csv - | head`: the reader is gone, which is not an error.
@@ -41,6 +49,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 fn report(args: Args) -> anyhow::Result<()> {
     let mut out = std::io::stdout().lock();
     let replay = Replay::read(&args.file)?;
+    let damage = replay.damage.clone();
     let summary = Summary::of(&replay);
     let to_stdout = args.csv.as_deref().is_some_and(|p| p.as_os_str() == "-");
     if !to_stdout {
@@ -74,6 +83,13 @@ fn report(args: Args) -> anyhow::Result<()> {
                 replay.records.len()
             )?;
         }
+    }
+    if let Some(d) = damage {
+        return Err(super::Exit {
+            code: EXIT_DAMAGED,
+            message: format!("flight record {} is damaged: {d}", args.file.display()),
+        }
+        .into());
     }
     Ok(())
 }

@@ -277,6 +277,35 @@ fn a_live_but_silent_server_is_a_timeout() {
     }
 }
 
+/// A hung policy process reads nothing: its queue fills, and every query, however many, is a
+/// timeout (never a transport error that would read as a dead server).
+#[test]
+fn a_server_that_stops_reading_is_a_timeout_for_every_later_query() {
+    let (d, _c) = domain("hung");
+    let node = DomainNode::new(&d, "policy").unwrap();
+    let server = node.policy_server("hung", Wake::BusyPoll).unwrap();
+    let mut client = node.policy_client("hung", Wake::BusyPoll).unwrap();
+    // Healthy first.
+    let h = {
+        let d = d.clone();
+        std::thread::spawn(move || {
+            let node = DomainNode::new(&d, "guard").unwrap();
+            let mut c = node.policy_client("hung", Wake::BusyPoll).unwrap();
+            c.query(&query(1), LONG)
+        })
+    };
+    assert!(server.wait(LONG).unwrap());
+    server.serve_pending(echo_policy).unwrap();
+    assert!(h.join().unwrap().is_ok());
+    // Then silent for 300 queries (more than any queue or borrow limit).
+    for id in 0..300 {
+        match client.query(&query(100 + id), Duration::from_millis(2)) {
+            Err(QueryError::Timeout { .. }) => {}
+            other => panic!("query {id}: expected Timeout, got {other:?}"),
+        }
+    }
+}
+
 #[test]
 fn a_dropped_query_is_no_server() {
     let (d, _c) = domain("dropped");

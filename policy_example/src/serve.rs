@@ -47,7 +47,13 @@ pub enum ServeExit {
 ///
 /// `elapsed_s` is the server's clock (seconds since it started), `sleep_s` how it waits out an
 /// injected latency; both are passed in so tests can drive them. While hung (an injected
-/// hang) queries are taken and never answered, so a client times out against a live server.
+/// hang) the server reads nothing more, as a hung process would: queries stay in the
+/// service's queue (safe overflow replaces the oldest), each client times out against a live
+/// server, and the process stays alive and silent however long the hang lasts. (Taking the
+/// queries and holding them unanswered instead would exhaust the server's borrow limit and end
+/// in a transport error: a crash, not a hang.) The query being answered when the hang began is
+/// held, never answered and never dropped (dropping it would tell its client that no answer
+/// will come, which is what a dead server does).
 pub fn serve(
     server: &PolicyServer,
     policy: &DrivingPolicy,
@@ -58,18 +64,15 @@ pub fn serve(
     poll: Duration,
 ) -> Result<ServeExit, TransportError> {
     let mut answered = 0u64;
-    let mut hung = Vec::new();
+    let mut held = None;
     loop {
         if stop.load(Ordering::Relaxed) {
+            drop(held);
             return Ok(ServeExit::Stopped { answered });
         }
         match faults.mode_at(elapsed_s()) {
             FaultMode::Crash => return Ok(ServeExit::Crash { answered }),
             FaultMode::Hang => {
-                // Take queries (so they do not pile up in the service) and hold them unanswered.
-                while let Some(q) = server.receive()? {
-                    hung.push(q);
-                }
                 sleep_s(poll.as_secs_f64());
                 continue;
             }
@@ -83,7 +86,7 @@ pub fn serve(
             match mode {
                 FaultMode::Crash => return Ok(ServeExit::Crash { answered }),
                 FaultMode::Hang => {
-                    hung.push(pending);
+                    held = Some(pending);
                     break;
                 }
                 _ => {}

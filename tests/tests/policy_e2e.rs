@@ -286,7 +286,37 @@ fn hang_after_t_times_out_against_a_live_process() {
         },
     );
     assert!(timed_out.is_some(), "never hung");
+    // Hung, not crashed: hundreds of further queries over seconds (a guard asks 20 a cycle)
+    // all time out against a process that stays alive and says nothing. (It used to crash
+    // with ExceedsMaxBorrows about 0.4 s into the guard's queries.)
+    let started = std::time::Instant::now();
+    let mut n = 0u64;
+    while n < 300 || started.elapsed() < Duration::from_secs(3) {
+        let r = c.query(
+            &PolicyQuery {
+                query_id: 100 + n,
+                cycle_id: 100 + n,
+                state: some_state(),
+            },
+            Duration::from_millis(5),
+        );
+        assert!(
+            matches!(r, Err(QueryError::Timeout { .. })),
+            "query {n}: {r:?}"
+        );
+        assert!(
+            p.try_status().is_none(),
+            "the hung server exited:\n{}",
+            p.stderr_tail(10)
+        );
+        n += 1;
+    }
     assert!(p.try_status().is_none(), "a hung server is still alive");
+    assert!(
+        !p.stderr().contains("rror"),
+        "a hung server is silent:\n{}",
+        p.stderr_tail(10)
+    );
     // Still ends on a signal.
     p.signal(Signal::Term);
     assert!(p

@@ -17,12 +17,29 @@ fn main() -> ExitCode {
     match cmd::Cli::parse().command.run() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            // `{:#}` prints the whole context chain on one line, without a backtrace.
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_line(&e));
             match e.downcast_ref::<cmd::Exit>() {
                 Some(x) => ExitCode::from(x.code),
                 None => ExitCode::FAILURE,
             }
         }
     }
+}
+
+/// The error and its causes on one line, each said once: library errors that embed their
+/// source in their own message would otherwise print it twice (`{:#}` appends every cause).
+fn error_line(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        let text = text.trim();
+        if text.is_empty() || out.contains(text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(text);
+    }
+    out
 }

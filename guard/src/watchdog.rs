@@ -295,7 +295,8 @@ impl Watchdog {
         }
         if rank(to_n) > rank(from_n) {
             self.counters.fallbacks += 1;
-            tracing::warn!(from = ?from, to = ?to, cause = ?cause, "guard falls back");
+            let cause = cause.as_ref().map_or_else(String::new, ToString::to_string);
+            tracing::warn!(from = ?from, to = ?to, %cause, "guard falls back");
         } else {
             tracing::info!(from = ?from, to = ?to, "guard recovers");
             if to_n == GuardMode::Primary {

@@ -144,3 +144,29 @@ fn errors_are_clear() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("column"));
     std::fs::remove_file(&bad).unwrap();
 }
+
+#[test]
+fn a_trace_in_milliseconds_is_scored_with_a_warning() {
+    let path = tmp("ms_trace.txt");
+    let text: String = (0..200)
+        .map(|i| format!("{}\n", 20.0 + (i % 7) as f64))
+        .collect();
+    std::fs::write(&path, text).unwrap();
+    let out = guard()
+        .args(["estimate", "--no-plot", "--trace", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("warning:") && err.contains("milliseconds"),
+        "{err}"
+    );
+    // A trace in seconds: no warning.
+    std::fs::write(&path, "0.020\n0.021\n0.025\n0.022\n").unwrap();
+    let out = guard()
+        .args(["estimate", "--no-plot", "--trace", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("warning"));
+}

@@ -216,3 +216,30 @@ fn replay_prints_a_summary_and_exports_csv() {
         stderr(&o)
     );
 }
+
+#[test]
+fn errors_print_once_on_one_line_without_debug_dumps() {
+    let s = Scratch::new("errors");
+    let missing = s.path().join("missing.toml");
+    let missing = missing.to_str().unwrap();
+    for args in [
+        vec!["run", "--config", missing],
+        vec!["sim", "--scenario", missing, "--no-files"],
+        vec!["replay", missing],
+        vec!["sweep", "--grid", missing],
+    ] {
+        let o = guard(&args);
+        assert!(!o.status.success());
+        let err = stderr(&o);
+        assert_eq!(
+            err.matches("No such file or directory").count(),
+            1,
+            "{args:?}: {err}"
+        );
+        assert!(err.starts_with("error: "), "{args:?}: {err}");
+        assert!(
+            !err.contains("Caused by") && !err.contains(" { "),
+            "{args:?}: {err}"
+        );
+    }
+}

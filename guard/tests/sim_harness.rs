@@ -123,6 +123,39 @@ fn out_of_range_and_ignored_keys_are_errors_not_hangs() {
 }
 
 #[test]
+fn a_trace_in_milliseconds_is_named_as_such() {
+    let dir = std::env::temp_dir().join(format!("dg-sim-ms-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let trace = dir.join("ms.txt");
+    std::fs::write(&trace, "20\n25\n30\n22\n").unwrap();
+    let e = setup_with(|t| {
+        t.replace("constant_bound_s = 0.2\n", "").replace(
+            "kind = \"uniform\"\nmin_s = 0.02\nmax_s = 0.04",
+            &format!("kind = \"trace\"\npath = {:?}", trace.display().to_string()),
+        )
+    })
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("milliseconds") && msg.contains("scale"),
+        "{msg}"
+    );
+    // With the scale, it runs, without a warning.
+    let s = setup_with(|t| {
+        t.replace(
+            "kind = \"uniform\"\nmin_s = 0.02\nmax_s = 0.04",
+            &format!(
+                "kind = \"trace\"\npath = {:?}\nscale = 0.001",
+                trace.display().to_string()
+            ),
+        )
+    })
+    .unwrap();
+    assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn modes_parse_with_clear_errors() {
     assert_eq!(
         Mode::parse_list("ideal, influence,ideal").unwrap(),

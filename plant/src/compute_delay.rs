@@ -49,6 +49,26 @@ pub enum TraceError {
     Empty,
 }
 
+/// A trace whose median computation time exceeds this looks like milliseconds, s. A planning
+/// cycle of a second or more is not what a delay-aware guard at tens of hertz meets.
+pub const MILLISECONDS_MEDIAN_S: f64 = 1.0;
+
+/// A warning if the values (seconds) look like they are in another unit: a median above
+/// [`MILLISECONDS_MEDIAN_S`] is most likely milliseconds. `None` when they look like seconds.
+pub fn unit_warning(values: &[f64]) -> Option<String> {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let median = v[v.len() / 2];
+    (median > MILLISECONDS_MEDIAN_S).then(|| {
+        format!(
+            "the trace's median computation time is {median} s; traces are in seconds: if it is in milliseconds, scale it by 0.001 (`scale = 0.001` in a scenario's [compute_delay], `trace:NAME:0.001` on the command line)"
+        )
+    })
+}
+
 /// Splits one (comment-stripped, non-blank) line into fields: commas if the line has any,
 /// whitespace otherwise. Lines like `0.1, 0.2` split on commas and trim the spaces.
 fn fields(line: &str) -> Vec<&str> {
@@ -752,6 +772,21 @@ impl DelaySampler {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_trace_in_milliseconds_gets_a_warning_and_one_in_seconds_none() {
+        let ms = parse_trace("23\n25.5\n31\n", None).unwrap();
+        let w = unit_warning(&ms).expect("a warning");
+        assert!(w.contains("milliseconds") && w.contains("25.5"), "{w}");
+        for name in builtin::names() {
+            assert_eq!(
+                unit_warning(&builtin::values(name).unwrap()),
+                None,
+                "{name}"
+            );
+        }
+        assert_eq!(unit_warning(&[]), None);
+    }
 
     #[test]
     fn parses_one_value_per_line_with_comments() {

@@ -95,6 +95,24 @@ struct LiveSummary {
     live: LiveStats,
 }
 
+/// The error and its causes on one line, each said once: library errors that embed their
+/// source in their own message would otherwise print it twice (`{:#}` appends every cause).
+fn error_line(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        let text = text.trim();
+        if text.is_empty() || out.contains(text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(text);
+    }
+    out
+}
+
 fn main() {
     let args = Args::parse();
     tracing_subscriber::fmt()
@@ -105,7 +123,7 @@ fn main() {
         )
         .init();
     if let Err(e) = run(&args) {
-        eprintln!("plant: error: {e:#}");
+        eprintln!("plant: error: {}", error_line(&e));
         std::process::exit(1);
     }
 }

@@ -3,7 +3,10 @@
 //! [`Recorder`] ties them to an [`EventDetector`]: call [`Recorder::step`] once per recorded
 //! sample with the plant state; it projects the state onto the track, detects events, writes
 //! the CSV row and updates the summary. Statistics are per recorded sample (record at a fixed
-//! rate for time averages).
+//! rate for time averages). The slip angle's maximum is taken only while the car moves faster
+//! than the events' `min_speed_mps`: at a standstill `atan2(v_y, v_x)` is the angle of noise
+//! (it reads pi/2 for a car that stopped with a sliver of lateral velocity), exactly as the
+//! loss-of-control detector ignores it there.
 
 use std::io::Write;
 
@@ -113,6 +116,8 @@ pub struct Summary {
     pub loss_of_control_events: u32,
     pub rms_lateral_error_m: f64,
     pub max_abs_lateral_error_m: f64,
+    /// Largest `|slip angle|` while moving faster than the events' `min_speed_mps` (0 if the
+    /// car never did).
     pub max_abs_slip_angle_rad: f64,
     pub max_abs_heading_error_rad: f64,
     pub mean_speed_mps: f64,
@@ -136,9 +141,19 @@ pub struct SummaryBuilder {
     max_speed: f64,
     events: Vec<Event>,
     distance_m: f64,
+    /// Slip counts only above this speed, m/s.
+    moving_min_speed_mps: f64,
 }
 
 impl SummaryBuilder {
+    /// A builder that takes the slip angle only above `moving_min_speed_mps`.
+    pub fn moving_above(moving_min_speed_mps: f64) -> Self {
+        Self {
+            moving_min_speed_mps,
+            ..Self::default()
+        }
+    }
+
     pub fn observe(
         &mut self,
         s: &PlantState,
@@ -153,7 +168,11 @@ impl SummaryBuilder {
         self.sum_sq_lat += p.lateral_error_m * p.lateral_error_m;
         // f64::max ignores a NaN operand; a NaN state must not hide in the summary.
         self.max_lat = nan_max(self.max_lat, p.lateral_error_m.abs());
-        self.max_slip = nan_max(self.max_slip, s.slip_angle_rad.abs());
+        // Slip only while moving (module docs); a NaN slip is kept whatever the speed.
+        let moving = s.speed_mps.abs() > self.moving_min_speed_mps || s.speed_mps.is_nan();
+        if moving || s.slip_angle_rad.is_nan() {
+            self.max_slip = nan_max(self.max_slip, s.slip_angle_rad.abs());
+        }
         self.max_heading = nan_max(self.max_heading, p.heading_error_rad.abs());
         self.sum_speed += s.speed_mps;
         self.max_speed = nan_max(self.max_speed, s.speed_mps);
@@ -226,9 +245,9 @@ impl<W: Write> Recorder<W> {
     /// `csv = None` keeps only events and the summary.
     pub fn new(events: EventConfig, csv: Option<W>) -> Result<Self, RecordError> {
         Ok(Self {
+            summary: SummaryBuilder::moving_above(events.min_speed_mps),
             detector: EventDetector::new(events),
             csv: csv.map(CsvWriter::new).transpose()?,
-            summary: SummaryBuilder::default(),
             scratch: Vec::new(),
         })
     }

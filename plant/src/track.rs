@@ -6,6 +6,13 @@
 //! closed implicitly (last point connects to the first). A last row repeating the first point
 //! exactly is taken as an explicit closure and dropped.
 //!
+//! A track must be a track: finite coordinates within [`MAX_ABS_COORD_M`] of the origin (f64
+//! keeps sub-nanometre resolution there; at 1e15 m it is an eighth of a metre and a car barely
+//! moves), a width strictly greater than 0 on both sides of the centre line, a centre line
+//! that encloses an area (not all points on one line) and does not cross or touch itself (a
+//! figure-8 or a loop has no inside and outside). Each violation is an error naming the point
+//! or line.
+//!
 //! The centre line is the closed polyline through the points. Projection is the exact nearest
 //! point on that polyline (global, not a local search that can jump between close parts of a
 //! track), accelerated by a uniform grid. Heading along the line is interpolated between the
@@ -26,6 +33,13 @@ const DUPLICATE_TOLERANCE_M: f64 = 1e-9;
 
 /// Grids larger than this many cells get coarser cells instead.
 const MAX_GRID_CELLS: usize = 1 << 18;
+
+/// The largest distance of a track point from the origin, m (UTM coordinates fit; f64's
+/// resolution there is about 2 nm).
+pub const MAX_ABS_COORD_M: f64 = 1e7;
+
+/// Points no farther than this share of the track's span from one line lie on it.
+const COLLINEAR_TOLERANCE: f64 = 1e-9;
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrackError {
@@ -260,9 +274,15 @@ impl Track {
             {
                 return Err(o.error("non-finite value"));
             }
-            if p.w_right_m < 0.0 || p.w_left_m < 0.0 {
+            if p.x_m.abs() > MAX_ABS_COORD_M || p.y_m.abs() > MAX_ABS_COORD_M {
                 return Err(o.error(format!(
-                    "negative track width (right {}, left {})",
+                    "coordinates ({}, {}) m are beyond {MAX_ABS_COORD_M:e} m of the origin (shift the track near the origin)",
+                    p.x_m, p.y_m
+                )));
+            }
+            if !(p.w_right_m > 0.0 && p.w_left_m > 0.0) {
+                return Err(o.error(format!(
+                    "track width must be > 0 on both sides of the centre line (right {}, left {})",
                     p.w_right_m, p.w_left_m
                 )));
             }
@@ -317,7 +337,35 @@ impl Track {
         }
         let total_turn_rad = heading_unwrapped[n] - heading_unwrapped[0];
         let length = s_at[n];
+        // All points on one line: the farthest point from the first spans the line; every
+        // point's distance from it is then rounding (relative to the span).
+        let p0 = &points[0];
+        let far = points
+            .iter()
+            .max_by(|a, b| dist(p0, a).total_cmp(&dist(p0, b)))
+            .unwrap_or(p0);
+        let span = dist(p0, far);
+        let off_line = points
+            .iter()
+            .map(|p| {
+                ((far.x_m - p0.x_m) * (p.y_m - p0.y_m) - (far.y_m - p0.y_m) * (p.x_m - p0.x_m))
+                    .abs()
+                    / span
+            })
+            .fold(0.0, f64::max);
+        if off_line <= COLLINEAR_TOLERANCE * span {
+            return Err(origins[0].error(format!(
+                "the centre line encloses no area: its points lie on one line (at most {off_line:e} m off it over {span} m)"
+            )));
+        }
         let grid = Grid::new(&points, length / n as f64);
+        if let Some((i, j)) = grid.first_crossing(&points) {
+            return Err(origins[j].error(format!(
+                "the centre line crosses or touches itself: segment {i}-{} meets segment {j}-{} (a figure-8 or a loop is not a track)",
+                (i + 1) % n,
+                (j + 1) % n
+            )));
+        }
         Ok(Track {
             points,
             s_at,
@@ -509,6 +557,34 @@ struct Nearest {
     dist2: f64,
 }
 
+/// Whether segments `i` and `j` (from each point to the next, closed) share a point.
+fn segments_meet(points: &[TrackPoint], i: usize, j: usize) -> bool {
+    let n = points.len();
+    let p = |k: usize| (points[k % n].x_m, points[k % n].y_m);
+    let (a, b, c, d) = (p(i), p(i + 1), p(j), p(j + 1));
+    let orient = |p: (f64, f64), q: (f64, f64), r: (f64, f64)| {
+        (q.0 - p.0) * (r.1 - p.1) - (q.1 - p.1) * (r.0 - p.0)
+    };
+    let on = |p: (f64, f64), q: (f64, f64), r: (f64, f64)| {
+        r.0 >= p.0.min(q.0) && r.0 <= p.0.max(q.0) && r.1 >= p.1.min(q.1) && r.1 <= p.1.max(q.1)
+    };
+    let (o1, o2, o3, o4) = (
+        orient(a, b, c),
+        orient(a, b, d),
+        orient(c, d, a),
+        orient(c, d, b),
+    );
+    if ((o1 > 0.0 && o2 < 0.0) || (o1 < 0.0 && o2 > 0.0))
+        && ((o3 > 0.0 && o4 < 0.0) || (o3 < 0.0 && o4 > 0.0))
+    {
+        return true;
+    }
+    (o1 == 0.0 && on(a, b, c))
+        || (o2 == 0.0 && on(a, b, d))
+        || (o3 == 0.0 && on(c, d, a))
+        || (o4 == 0.0 && on(c, d, b))
+}
+
 /// Squared distance from `(x, y)` to segment `i` and the fraction of the foot point.
 fn segment_distance(points: &[TrackPoint], i: usize, x: f64, y: f64) -> Nearest {
     let a = &points[i];
@@ -615,6 +691,33 @@ impl Grid {
             cell_start,
             items,
         }
+    }
+
+    /// Two segments that are not neighbours and meet (cross, touch or overlap), if any:
+    /// `(i, j)` with `i < j`, the smallest `j` first. Segments that meet share a cell, so only
+    /// pairs within a cell are tested.
+    fn first_crossing(&self, points: &[TrackPoint]) -> Option<(usize, usize)> {
+        let n = points.len();
+        let mut best: Option<(usize, usize)> = None;
+        for c in 0..self.nx * self.ny {
+            let items = &self.items[self.cell_start[c] as usize..self.cell_start[c + 1] as usize];
+            for (k, &a) in items.iter().enumerate() {
+                for &b in &items[k + 1..] {
+                    let (i, j) = (a.min(b) as usize, a.max(b) as usize);
+                    // Neighbours share a vertex by construction.
+                    if j == i + 1 || (i == 0 && j == n - 1) {
+                        continue;
+                    }
+                    if best.is_some_and(|(_, bj)| bj <= j) {
+                        continue;
+                    }
+                    if segments_meet(points, i, j) {
+                        best = Some((i, j));
+                    }
+                }
+            }
+        }
+        best
     }
 
     fn nearest(&self, points: &[TrackPoint], x: f64, y: f64) -> Nearest {

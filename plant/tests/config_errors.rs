@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use plant::scenario::{Scenario, ScenarioError};
-use plant::track::{Track, TrackError};
+use plant::track::{Track, TrackError, TrackPoint};
 
 fn line_of(text: &str) -> (usize, String) {
     match Track::from_csv_str(text) {
@@ -22,7 +22,7 @@ fn track_file_errors_name_the_line() {
         ("0,0,5,5\n1,0,5,5,3\n1,1,5,5\n", 3, "columns"),
         ("0,0,5,5\n1,zero,5,5\n1,1,5,5\n", 3, "y_m"),
         ("0,0,5,5\n1,0,5,5\n1,0,5,5\n0,1,5,5\n", 4, "duplicate"),
-        ("0,0,5,5\n1,0,-1,5\n1,1,5,5\n", 3, "negative"),
+        ("0,0,5,5\n1,0,-1,5\n1,1,5,5\n", 3, "width must be > 0"),
         ("0,0,5,5\n1,0,5,5\n1,inf,5,5\n", 4, "non-finite"),
         ("0,0,5,5\n1,0,5,NaN\n1,1,5,5\n", 3, "non-finite"),
         ("0,0,5,5\n1,0,5,5\n", 3, "at least 3"),
@@ -37,6 +37,64 @@ fn track_file_errors_name_the_line() {
             message.contains(word),
             "{body:?}: {message:?} should mention {word:?}"
         );
+    }
+}
+
+/// Inputs a track must refuse (each was accepted before, and the last "succeeded" with 0 m
+/// driven).
+#[test]
+fn degenerate_tracks_are_refused_naming_the_line() {
+    let cases: &[(&str, usize, &str)] = &[
+        // No width.
+        ("0,0,5,5\n1,0,0,0\n1,1,5,5\n", 3, "width must be > 0"),
+        (
+            "0,0,0,0\n10,0,0,0\n10,10,0,0\n0,10,0,0\n",
+            2,
+            "width must be > 0",
+        ),
+        // All points on one line.
+        (
+            "0,0,5,5\n1,0,5,5\n2,0,5,5\n3,0,5,5\n",
+            2,
+            "encloses no area",
+        ),
+        // A figure-8 (the centre line crosses itself).
+        (
+            "0,0,5,5\n10,10,5,5\n20,0,5,5\n30,10,5,5\n30,0,5,5\n20,10,5,5\n10,0,5,5\n0,10,5,5\n",
+            6,
+            "crosses or touches itself",
+        ),
+        // Offset by 1e15 m: f64 resolves an eighth of a metre there.
+        (
+            "1e15,0,5,5\n1e15,10,5,5\n1.00000000000001e15,10,5,5\n",
+            2,
+            "beyond 1e7 m",
+        ),
+    ];
+    for &(body, line, word) in cases {
+        let (got_line, message) = line_of(&format!("{HEADER}{body}"));
+        assert_eq!(got_line, line, "{body:?}: {message}");
+        assert!(
+            message.contains(word),
+            "{body:?}: {message:?} should mention {word:?}"
+        );
+    }
+    // A smooth figure-8 from points; every bundled track still loads.
+    let eight: Vec<TrackPoint> = (0..200)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / 200.0;
+            TrackPoint {
+                x_m: 100.0 * a.sin(),
+                y_m: 50.0 * (2.0 * a).sin(),
+                w_right_m: 4.0,
+                w_left_m: 4.0,
+            }
+        })
+        .collect();
+    let e = Track::from_points(&eight).unwrap_err().to_string();
+    assert!(e.contains("crosses"), "{e}");
+    for name in Track::builtin_names() {
+        Track::builtin(name).unwrap();
     }
 }
 

@@ -157,6 +157,29 @@ fn spin_is_a_loss_of_control() {
 }
 
 #[test]
+fn a_car_braking_to_a_standstill_has_no_slip_spike_in_its_summary() {
+    // A Prius in a gentle turn brakes from 10 m/s to a stop and stands. At a standstill the
+    // body slip atan2(v_y, v_x) is the angle of noise (it read pi/2): only slip while moving
+    // counts.
+    let v = VehicleParams::prius();
+    let track = Track::circle(v.wheelbase_m() / 0.03f64.tan(), 3600, 20.0).unwrap();
+    let mut p = Plant::new(
+        v,
+        PlantConfig::default(),
+        InitialState::on_track(&track, 0.0, 10.0),
+    )
+    .unwrap();
+    let s = run(&track, &mut p, 0.03, -4.0, 6.0, None);
+    assert!(p.state().speed_mps.abs() < 0.05, "{:?}", p.state());
+    assert!(
+        s.max_abs_slip_angle_rad < 0.1,
+        "max slip {} rad",
+        s.max_abs_slip_angle_rad
+    );
+    assert_eq!(s.loss_of_control_events, 0);
+}
+
+#[test]
 fn csv_rows_hold_the_states() {
     let track = Track::circle(R, 720, 5.0).unwrap();
     let (mut p, delta) = kinematic_on_circle(&track, R, false);

@@ -386,4 +386,32 @@ fn bad_options_fail_with_a_clear_message() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{all:?}: {err}");
     }
+    // An error past the argument parser: one line, each cause once, no debug dump.
+    let bad = d.write_file("bad.json", "{ not json");
+    let out = std::process::Command::new(policy_bin())
+        .args([
+            "serve",
+            "--name",
+            "x",
+            "--track",
+            "berlin_2018",
+            "--domain",
+            d.name(),
+            "--weights",
+            bad.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let line = err
+        .lines()
+        .find(|l| l.contains("error"))
+        .unwrap_or_else(|| panic!("{err}"));
+    assert!(line.starts_with("policy_example: error: "), "{err}");
+    assert!(
+        !err.contains("Caused by") && !err.starts_with("Error: "),
+        "{err}"
+    );
+    assert_eq!(err.matches("bad.json").count(), 1, "{err}");
 }

@@ -77,6 +77,9 @@ fn load(args: &Args) -> anyhow::Result<Trace> {
             .with_context(|| format!("cannot read trace {}", path.display()))?;
         let values =
             parse_trace(&text, args.column).with_context(|| format!("trace {}", path.display()))?;
+        if let Some(w) = plant::compute_delay::unit_warning(&values) {
+            eprintln!("warning: trace {}: {w}", path.display());
+        }
         let label = path
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())

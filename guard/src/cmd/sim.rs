@@ -43,6 +43,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let mut setup = SimSetup::from_scenario(scenario)
         .with_context(|| format!("scenario {}", args.scenario.display()))?;
+    for w in &setup.warnings {
+        eprintln!("warning: scenario {}: {w}", args.scenario.display());
+    }
     if let Some(c) = args.constant_bound {
         setup.set_constant_bound_s(c)?;
     }

@@ -298,7 +298,7 @@ impl LiveGuard {
         }
         tracing::warn!(
             policy = %self.cfg.policy.primary,
-            fault = ?last_fault,
+            fault = last_fault.as_deref().unwrap_or("none"),
             "primary did not answer at start-up; planning anyway (the watchdog falls back)"
         );
         Ok(())

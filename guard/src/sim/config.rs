@@ -196,6 +196,11 @@ pub enum SimError {
     Delay(#[from] DelayModelError),
     #[error("plant: {0}")]
     Plant(#[from] plant::sim::SimError),
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("cannot write {}: {source}", path.display())]
     Io {
         path: PathBuf,
@@ -249,6 +254,9 @@ pub struct SimSetup {
     pub delay_model: DelayModel,
     /// `t̂_c` of the constant-bound mode, s.
     pub constant_bound_s: f64,
+    /// Things that are not errors but are likely mistakes (a trace in milliseconds), for the
+    /// command to print.
+    pub warnings: Vec<String>,
 }
 
 impl SimSetup {
@@ -260,6 +268,12 @@ impl SimSetup {
         let policy = policy_for(&scenario, &table)?;
         let (guard, settings) = guard_config(&scenario, &vehicle, scenario.guard.as_ref())?;
         let delay_model = scenario.compute_delay_model();
+        let mut warnings = Vec::new();
+        if let Some(values) = delay_model.trace_values()? {
+            if let Some(w) = plant::compute_delay::unit_warning(&values) {
+                warnings.push(format!("compute_delay: {w}"));
+            }
+        }
         let constant_bound_s = match settings.constant_bound_s {
             Some(s) => s,
             None => worst_case_s(&delay_model)?,
@@ -274,8 +288,16 @@ impl SimSetup {
             settings,
             delay_model,
             constant_bound_s,
+            warnings,
         };
-        setup.validate()?;
+        // A bound derived from a trace in the wrong unit fails its range: say why.
+        setup.validate().map_err(|e| match setup.warnings.first() {
+            Some(w) => SimError::Field {
+                field: "compute_delay".into(),
+                reason: format!("{e} ({w})"),
+            },
+            None => e,
+        })?;
         Ok(setup)
     }
 

@@ -138,7 +138,7 @@ pub fn label(t: &toml::Table) -> String {
 impl Grid {
     /// Reads a grid file and builds (and validates) every cell's scenario.
     pub fn load(path: &Path) -> Result<Grid, SimError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
+        let text = std::fs::read_to_string(path).map_err(|source| SimError::Read {
             path: path.to_path_buf(),
             source,
         })?;
@@ -149,7 +149,7 @@ impl Grid {
         } else {
             file.base.clone()
         };
-        let base_text = std::fs::read_to_string(&base_path).map_err(|source| SimError::Io {
+        let base_text = std::fs::read_to_string(&base_path).map_err(|source| SimError::Read {
             path: base_path.clone(),
             source,
         })?;

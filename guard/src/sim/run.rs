@@ -405,13 +405,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
             let truth = plant.state();
             let before = events.len();
             let p = detector.observe(track, &truth, &mut events);
-            observe_stats(
-                &mut stats,
-                &truth,
-                p.lateral_error_m,
-                c_r_over_l,
-                sc.events.min_speed_mps,
-            );
+            observe_stats(&mut stats, &truth, p.lateral_error_m, c_r_over_l);
             if first_failure.is_none() {
                 if let Some(e) = events[before..].iter().find(|e| {
                     matches!(
@@ -568,22 +562,11 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     })
 }
 
-/// The slip angle counts only while moving faster than `moving_min_speed_mps` (at a
-/// standstill it is the angle of noise; see `plant::record`).
-fn observe_stats(
-    stats: &mut Stats,
-    s: &PlantState,
-    lateral_error_m: f64,
-    curvature_per_rad: f64,
-    moving_min_speed_mps: f64,
-) {
+fn observe_stats(stats: &mut Stats, s: &PlantState, lateral_error_m: f64, curvature_per_rad: f64) {
     stats.samples += 1;
     stats.sum_sq_lat += lateral_error_m * lateral_error_m;
     stats.max_lat = nan_max(stats.max_lat, lateral_error_m.abs());
-    let moving = s.speed_mps.abs() > moving_min_speed_mps || s.speed_mps.is_nan();
-    if moving || s.slip_angle_rad.is_nan() {
-        stats.max_slip = nan_max(stats.max_slip, s.slip_angle_rad.abs());
-    }
+    stats.max_slip = nan_max(stats.max_slip, s.slip_angle_rad.abs());
     stats.max_kin_lat = nan_max(
         stats.max_kin_lat,
         s.speed_mps * s.speed_mps * s.steering_actual_rad.abs().tan() * curvature_per_rad,

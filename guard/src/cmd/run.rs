@@ -164,16 +164,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             code: guard::live::service::EXIT_PLANT_LOST,
             message: format!(
                 "the plant is lost: no new state for run.plant_timeout_s = {} s (set run.on_plant_lost = \"wait\" to keep waiting)",
-                cfg_timeout(&summary)
+                summary.plant_timeout_s
             ),
         }
         .into());
     }
     Ok(())
-}
-
-fn cfg_timeout(s: &RunSummary) -> String {
-    s.plant_timeout_s.to_string()
 }
 
 fn mode_name(m: GuardMode) -> &'static str {

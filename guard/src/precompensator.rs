@@ -14,7 +14,7 @@
 //! Two ways to drive it: [`Precompensator::tick`] (synchronous, for a simulation that owns the
 //! time) and [`spawn`] (a thread ticking at a fixed period on a given clock, for live use).
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -91,6 +91,8 @@ pub struct SharedPlan {
     buffer: Mutex<PlanBuffer>,
     measured_speed_bits: AtomicU64,
     rate_window_ns: AtomicU64,
+    /// The sum of every [`SharedPlan::rebase`] shift, read under the buffer lock.
+    rebased_ns: AtomicI64,
     counters: TickCounters,
 }
 
@@ -102,6 +104,7 @@ impl SharedPlan {
             rate_window_ns: AtomicU64::new(crate::clock::secs_to_ns(
                 crate::envelope::DEFAULT_RATE_WINDOW_S,
             )),
+            rebased_ns: AtomicI64::new(0),
             counters: TickCounters::default(),
         })
     }
@@ -109,6 +112,15 @@ impl SharedPlan {
     /// The buffer, locked. Keep the guard short: the pre-compensator waits on it.
     pub fn buffer(&self) -> MutexGuard<'_, PlanBuffer> {
         lock(&self.buffer)
+    }
+
+    /// Moves the buffer by `shift_ns` (a new plant epoch, see
+    /// [`crate::core::GuardCore::rebase_time`]); the pre-compensator moves its rate history by
+    /// the same amount at its next tick.
+    pub fn rebase(&self, shift_ns: i64) {
+        let mut b = self.buffer();
+        b.rebase(shift_ns);
+        self.rebased_ns.fetch_add(shift_ns, Ordering::AcqRel);
     }
 
     /// The latest measured speed (the envelope's friction bound uses the larger of it and the
@@ -165,15 +177,19 @@ pub struct Precompensator<S: CommandSink> {
     envelope: Envelope,
     sink: S,
     seq: u64,
+    /// The shared plan's rebase total this envelope's history is on.
+    rebased_ns: i64,
 }
 
 impl<S: CommandSink> Precompensator<S> {
     pub fn new(shared: Arc<SharedPlan>, limits: EnvelopeLimits, sink: S) -> Self {
+        let rebased_ns = shared.rebased_ns.load(Ordering::Acquire);
         Self {
             shared,
             envelope: Envelope::new(limits),
             sink,
             seq: 0,
+            rebased_ns,
         }
     }
 
@@ -181,7 +197,19 @@ impl<S: CommandSink> Precompensator<S> {
     pub fn tick(&mut self, now_ns: u64) -> Option<ActuatorCommand> {
         let c = &self.shared.counters;
         c.ticks.fetch_add(1, Ordering::Relaxed);
-        let buffered = self.shared.buffer().command_at(now_ns)?;
+        let (buffered, rebased_ns) = {
+            let b = self.shared.buffer();
+            (
+                b.command_at(now_ns),
+                self.shared.rebased_ns.load(Ordering::Acquire),
+            )
+        };
+        if rebased_ns != self.rebased_ns {
+            self.envelope
+                .rebase(rebased_ns.wrapping_sub(self.rebased_ns));
+            self.rebased_ns = rebased_ns;
+        }
+        let buffered = buffered?;
         self.envelope
             .set_rate_window_ns(self.shared.rate_window_ns());
         let speed = buffered
@@ -375,28 +403,32 @@ where
 /// The runner's loop: ticks on a fixed grid of `timing.period_ns` until `stop`; if it wakes
 /// more than a period late, the skipped grid points are counted as missed and the grid is
 /// re-anchored at now.
+///
+/// The grid is paced on the local monotonic clock, and each tick looks up the command for
+/// `clock`'s time: a plant clock that holds still or steps (a plant restart, a resynchronised
+/// timebase) can change which slot is forwarded, never whether ticks happen.
 fn run_ticks<S: CommandSink, C: Clock>(
     pre: &mut Precompensator<S>,
     clock: &C,
     timing: TickTiming,
     stop: &AtomicBool,
 ) {
-    let period = timing.period_ns.max(1);
-    let mut next = clock.now_ns();
+    let period = Duration::from_nanos(timing.period_ns.max(1));
+    let spin = Duration::from_nanos(timing.spin_ns);
+    let mut next = std::time::Instant::now();
     while !stop.load(Ordering::Acquire) {
-        let now = clock.now_ns();
+        let now = std::time::Instant::now();
         if now < next {
             let wait = next - now;
-            if wait > timing.spin_ns {
+            if wait > spin {
                 // Sleep in slices so a stop request is seen within a period.
-                let sleep = (wait - timing.spin_ns).min(period);
-                std::thread::sleep(Duration::from_nanos(sleep));
+                std::thread::sleep((wait - spin).min(period));
             } else {
                 std::hint::spin_loop();
             }
             continue;
         }
-        let late_periods = (now - next) / period;
+        let late_periods = ((now - next).as_nanos() / period.as_nanos()) as u64;
         if late_periods > 0 {
             pre.shared
                 .counters
@@ -404,7 +436,7 @@ fn run_ticks<S: CommandSink, C: Clock>(
                 .fetch_add(late_periods, Ordering::Relaxed);
             next = now;
         }
-        pre.tick(now);
+        pre.tick(clock.now_ns());
         next += period;
     }
 }

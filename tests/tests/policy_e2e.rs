@@ -286,7 +286,37 @@ fn hang_after_t_times_out_against_a_live_process() {
         },
     );
     assert!(timed_out.is_some(), "never hung");
+    // Hung, not crashed: hundreds of further queries over seconds (a guard asks 20 a cycle)
+    // all time out against a process that stays alive and says nothing. (It used to crash
+    // with ExceedsMaxBorrows about 0.4 s into the guard's queries.)
+    let started = std::time::Instant::now();
+    let mut n = 0u64;
+    while n < 300 || started.elapsed() < Duration::from_secs(3) {
+        let r = c.query(
+            &PolicyQuery {
+                query_id: 100 + n,
+                cycle_id: 100 + n,
+                state: some_state(),
+            },
+            Duration::from_millis(5),
+        );
+        assert!(
+            matches!(r, Err(QueryError::Timeout { .. })),
+            "query {n}: {r:?}"
+        );
+        assert!(
+            p.try_status().is_none(),
+            "the hung server exited:\n{}",
+            p.stderr_tail(10)
+        );
+        n += 1;
+    }
     assert!(p.try_status().is_none(), "a hung server is still alive");
+    assert!(
+        !p.stderr().contains("rror"),
+        "a hung server is silent:\n{}",
+        p.stderr_tail(10)
+    );
     // Still ends on a signal.
     p.signal(Signal::Term);
     assert!(p
@@ -356,4 +386,32 @@ fn bad_options_fail_with_a_clear_message() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{all:?}: {err}");
     }
+    // An error past the argument parser: one line, each cause once, no debug dump.
+    let bad = d.write_file("bad.json", "{ not json");
+    let out = std::process::Command::new(policy_bin())
+        .args([
+            "serve",
+            "--name",
+            "x",
+            "--track",
+            "berlin_2018",
+            "--domain",
+            d.name(),
+            "--weights",
+            bad.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let line = err
+        .lines()
+        .find(|l| l.contains("error"))
+        .unwrap_or_else(|| panic!("{err}"));
+    assert!(line.starts_with("policy_example: error: "), "{err}");
+    assert!(
+        !err.contains("Caused by") && !err.starts_with("Error: "),
+        "{err}"
+    );
+    assert_eq!(err.matches("bad.json").count(), 1, "{err}");
 }

@@ -20,6 +20,7 @@ pub mod estimators;
 pub mod influence;
 pub mod live;
 pub mod mlp_policy;
+pub mod plan_a;
 pub mod plan_buffer;
 pub mod policy;
 pub mod precompensator;

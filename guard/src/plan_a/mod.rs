@@ -1,0 +1,10 @@
+//! Plan A: the paper's delay-aware robust tube MPC (Eqs. 1-3, Theorem 1), as library modules.
+//!
+//! - [`zonotope`]: the set representation (support function, linear map, Minkowski sum).
+//! - [`lqr`]: the tube's feedback gain `K` by the discrete Riccati equation, `ρ(A + BK) < 1`.
+//!
+//! Design notes and the departures from the paper and from the authors' code are collected in
+//! `docs/plan_a.md`.
+
+pub mod lqr;
+pub mod zonotope;

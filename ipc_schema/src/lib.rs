@@ -13,6 +13,7 @@
 //!   policy and control clients/servers), busy-poll or event wake-ups, dead-peer clean-up.
 
 pub mod control;
+pub mod layout;
 pub mod payload;
 pub mod service;
 pub mod transport;

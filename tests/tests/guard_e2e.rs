@@ -625,3 +625,98 @@ fn a_rogue_second_command_publisher_is_refused() {
     assert_eq!(summary["fallbacks"], 0);
     live.stop_plant();
 }
+
+/// Runs `guard ctl --domain <d> <args>`; returns (exit code, stdout, stderr).
+fn ctl(d: &TestDomain, args: &[&str]) -> (i32, String, String) {
+    let out = std::process::Command::new(guard_bin())
+        .args(["ctl", "--domain", d.name(), "--timeout-s", "20"])
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .output()
+        .expect("running guard ctl");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn guard_ctl_reads_status_swaps_sets_and_watches_with_documented_exit_codes() {
+    let _serial = serial();
+    let mut live = start(
+        "e2e-ctl",
+        &[("first", "mlp", &[]), ("second", "mlp_smooth", &[])],
+        3,
+    );
+    live.run_for(1.0, |_| {});
+    let (code, out, err) = ctl(&live.d, &["status", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let s: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(s["active_policy"], "first", "{out}");
+    assert_eq!(s["mode"], "Primary", "{out}");
+    assert!(s["cycles"].as_u64().unwrap() > 0);
+    let (code, out, _) = ctl(&live.d, &["status"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("active policy     first"), "{out}");
+    // Refusals: exit 3 with the guard's reason.
+    let (code, _, err) = ctl(&live.d, &["activate", "nobody"]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("refused: activate \"nobody\""), "{err}");
+    let (code, _, err) = ctl(&live.d, &["set", "no_such_key", "1"]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("unknown parameter"), "{err}");
+    let (code, _, err) = ctl(&live.d, &["set", "q_ac", "true"]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("takes a number"), "{err}");
+    // Changes.
+    let (code, out, err) = ctl(&live.d, &["set", "q_ac", "2.5"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.starts_with("done"), "{out}");
+    let (code, _, err) = ctl(&live.d, &["activate", "second"]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = ctl(&live.d, &["backup", "first"]);
+    assert_eq!(code, 0, "{err}");
+    let (_, out, _) = ctl(&live.d, &["status", "--json"]);
+    let s: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(s["active_policy"], "second", "{out}");
+    assert_eq!(s["backup_policy"], "first", "{out}");
+    let (code, _, err) = ctl(&live.d, &["backup", "--clear"]);
+    assert_eq!(code, 0, "{err}");
+    // Live telemetry lines.
+    let (code, out, err) = ctl(
+        &live.d,
+        &["watch", "--json", "--count", "3", "--every-s", "0.1"],
+    );
+    assert_eq!(code, 0, "{err}");
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3, "{out}");
+    assert!(lines[2]["cycle_id"].as_u64() > lines[0]["cycle_id"].as_u64());
+    assert_eq!(lines[2]["active_policy"], "second");
+    let summary = live.stop_guard(Signal::Int);
+    assert_eq!(summary["fallbacks"], 0);
+    live.stop_plant();
+    // No guard: exit 4, and nothing left behind in a domain nobody runs.
+    let empty = TestDomain::new("e2e-ctl-empty");
+    let (code, _, err) = ctl(&empty, &["status"]);
+    assert_eq!(code, 4, "{err}");
+    assert!(err.contains("no guard"), "{err}");
+    assert!(empty.shm_files().is_empty(), "{:?}", empty.shm_files());
+    assert!(!empty.domain().root_dir().exists());
+}
+
+#[test]
+fn guard_ipc_layout_prints_the_schema_manifest() {
+    let out = std::process::Command::new(guard_bin())
+        .args(["ipc-layout", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert_eq!(
+        String::from_utf8(out.stdout).unwrap(),
+        ipc_schema::layout::manifest_json()
+    );
+}

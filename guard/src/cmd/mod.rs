@@ -4,8 +4,10 @@
 //! `pub fn run(args: Args) -> anyhow::Result<()>`, then add one variant to [`Command`] and one
 //! arm to [`Command::run`].
 
+pub mod ctl;
 pub mod demo;
 pub mod estimate;
+pub mod ipc_layout;
 pub mod replay;
 pub mod run;
 pub mod sim;
@@ -38,6 +40,10 @@ pub enum Command {
     Demo(demo::Args),
     /// Run the live guard between a plant and a policy over iceoryx2 (TOML config).
     Run(run::Args),
+    /// Talk to a running guard: status, activate, backup, set, watch (exit codes in docs/live.md).
+    Ctl(ctl::Args),
+    /// Print the IPC contract (payload layouts, control-plane types) for other-language clients.
+    IpcLayout(ipc_layout::Args),
     /// Summarise a flight record written by `guard run`, and export it as CSV.
     Replay(replay::Args),
     /// Score computation-time estimators (INFLUENCE, calibrated, baselines) on a trace.
@@ -56,6 +62,8 @@ impl Command {
             Command::Demo(a) => demo::run(a),
             Command::Run(a) => run::run(a),
             Command::Replay(a) => replay::run(a),
+            Command::Ctl(a) => ctl::run(a),
+            Command::IpcLayout(a) => ipc_layout::run(a),
             Command::Estimate(a) => estimate::run(a),
             Command::Synth(a) => synth::run(a),
             Command::Sim(a) => sim::run(a),

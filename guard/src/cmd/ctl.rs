@@ -1,0 +1,358 @@
+//! `guard ctl`: a client of a running guard's control plane and telemetry.
+//!
+//! ```text
+//! guard ctl --domain D status [--json]     # what the guard is doing (table, or one JSON object)
+//! guard ctl --domain D activate NAME       # health-check policy/NAME, then plan with it
+//! guard ctl --domain D backup NAME|--clear # the fallback policy, or none (minimum risk)
+//! guard ctl --domain D set KEY VALUE       # a run-time parameter (q_ac, r_ac, delay)
+//! guard ctl --domain D watch [--json]      # one line of live telemetry per interval
+//! ```
+//!
+//! Exit status: 0 done; 1 an error (bad argument, IPC failure, undecodable reply); 2 usage
+//! (clap); 3 the guard refused the request (its reason is printed); 4 no guard serves the
+//! domain, or it did not answer within `--timeout-s` (for `watch`: no telemetry within it).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use ipc_schema::transport::{remove_domain_if_unused, CallError, DomainNode, Wake};
+use ipc_schema::{
+    ControlReply, ControlRequest, Domain, GuardMode, GuardStatus, GuardTelemetry, ParamValue,
+};
+
+use super::Exit;
+
+/// Exit status when the guard refused the request.
+pub const EXIT_REFUSED: u8 = 3;
+/// Exit status when no guard answered.
+pub const EXIT_NO_GUARD: u8 = 4;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The guard's domain (`ipc.domain` of its configuration).
+    #[arg(long, value_name = "NAME", default_value = "delayguard", global = true)]
+    pub domain: String,
+    /// How long to wait for the guard's reply (an `activate` includes the health check).
+    #[arg(long, value_name = "S", default_value_t = 5.0, global = true)]
+    pub timeout_s: f64,
+    #[command(subcommand)]
+    pub command: CtlCommand,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum CtlCommand {
+    /// Print the guard's status: active and backup policy, mode, counters, estimator.
+    Status {
+        /// One JSON object (the `GuardStatus` fields) instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Health-check the policy served as NAME, then make it the primary (at a cycle boundary).
+    Activate { name: String },
+    /// Set the backup policy to NAME (health-checked), or clear it with --clear.
+    Backup {
+        #[arg(required_unless_present = "clear", conflicts_with = "clear")]
+        name: Option<String>,
+        /// No backup: a fallback is the minimum-risk manoeuvre.
+        #[arg(long)]
+        clear: bool,
+    },
+    /// Set a run-time parameter: `q_ac`, `r_ac` (numbers) or `delay` (an estimator spec).
+    Set {
+        key: String,
+        /// `true`/`false` is a Bool, an integer an Int, a number a Float, anything else Text.
+        value: String,
+        /// Send VALUE as text even if it looks like a number or a bool.
+        #[arg(long)]
+        text: bool,
+    },
+    /// Print live telemetry, one line per interval, until SIGINT (or --count lines).
+    Watch {
+        /// Seconds between lines (each line shows the latest cycle).
+        #[arg(long, value_name = "S", default_value_t = 0.5)]
+        every_s: f64,
+        /// Stop after this many lines (0: until SIGINT).
+        #[arg(long, value_name = "N", default_value_t = 0)]
+        count: u64,
+        /// One JSON object per line (every `GuardTelemetry` field).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let domain = Domain::new(&args.domain).context("--domain")?;
+    anyhow::ensure!(
+        args.timeout_s.is_finite() && args.timeout_s > 0.0 && args.timeout_s <= 3600.0,
+        "--timeout-s must be in (0, 3600], got {}",
+        args.timeout_s
+    );
+    let timeout = Duration::from_secs_f64(args.timeout_s);
+    let result = {
+        let node = DomainNode::new(&domain, "guard-ctl")?;
+        match args.command {
+            CtlCommand::Watch {
+                every_s,
+                count,
+                json,
+            } => watch(&node, timeout, every_s, count, json),
+            cmd => request(&node, cmd, timeout),
+        }
+    };
+    // A `ctl` against a domain nobody runs would otherwise leave the files it created.
+    if let Err(e) = remove_domain_if_unused(&domain) {
+        tracing::debug!(%e, "domain clean-up after ctl");
+    }
+    result
+}
+
+/// Parses a `set` value: bool, then integer, then float, else text.
+pub fn parse_value(value: &str, text: bool) -> ParamValue {
+    if text {
+        return ParamValue::Text(value.to_owned());
+    }
+    if let Ok(b) = value.parse::<bool>() {
+        ParamValue::Bool(b)
+    } else if let Ok(i) = value.parse::<i64>() {
+        ParamValue::Int(i)
+    } else if let Ok(f) = value.parse::<f64>() {
+        ParamValue::Float(f)
+    } else {
+        ParamValue::Text(value.to_owned())
+    }
+}
+
+fn request(node: &DomainNode, cmd: CtlCommand, timeout: Duration) -> anyhow::Result<()> {
+    let (req, json) = match cmd {
+        CtlCommand::Status { json } => (ControlRequest::GetStatus, json),
+        CtlCommand::Activate { name } => (ControlRequest::ActivatePolicy { name }, false),
+        CtlCommand::Backup { name, clear } => (
+            ControlRequest::SetBackupPolicy {
+                name: if clear { None } else { name },
+            },
+            false,
+        ),
+        CtlCommand::Set { key, value, text } => (
+            ControlRequest::SetParameter {
+                value: parse_value(&value, text),
+                key,
+            },
+            false,
+        ),
+        CtlCommand::Watch { .. } => unreachable!("handled by the caller"),
+    };
+    let mut client = node.control_client(Wake::Event)?;
+    let reply = client.request(&req, timeout).map_err(|e| match e {
+        CallError::NoServer { .. } | CallError::Timeout { .. } => anyhow::Error::new(Exit {
+            code: EXIT_NO_GUARD,
+            message: format!("domain {:?}: {e}", node.domain().as_str()),
+        }),
+        e => anyhow::Error::new(e).context("control request"),
+    })?;
+    match reply {
+        ControlReply::Status(status) if json => {
+            println!("{}", serde_json::to_string(&status)?);
+        }
+        ControlReply::Status(status) => print!("{}", status_table(&status)),
+        ControlReply::Done => println!("done: {}", describe(&req)),
+        ControlReply::Refused { reason } => {
+            return Err(Exit {
+                code: EXIT_REFUSED,
+                message: format!("refused: {reason}"),
+            }
+            .into())
+        }
+    }
+    Ok(())
+}
+
+fn describe(req: &ControlRequest) -> String {
+    match req {
+        ControlRequest::ActivatePolicy { name } => format!("{name} is the active policy"),
+        ControlRequest::SetBackupPolicy { name: Some(n) } => format!("{n} is the backup policy"),
+        ControlRequest::SetBackupPolicy { name: None } => {
+            "no backup policy (fallback: minimum-risk manoeuvre)".into()
+        }
+        ControlRequest::SetParameter { key, value } => format!("{key} = {value:?}"),
+        ControlRequest::GetStatus => "status".into(),
+    }
+}
+
+fn mode_name(mode: GuardMode) -> &'static str {
+    match mode {
+        GuardMode::Primary => "primary",
+        GuardMode::Backup => "backup",
+        GuardMode::MinimumRisk => "minimum-risk",
+        GuardMode::Passthrough => "passthrough",
+    }
+}
+
+/// The human-readable status.
+pub fn status_table(s: &GuardStatus) -> String {
+    let rows = [
+        ("active policy", s.active_policy.clone()),
+        (
+            "backup policy",
+            s.backup_policy
+                .clone()
+                .unwrap_or_else(|| "- (minimum risk)".into()),
+        ),
+        ("mode", mode_name(s.mode).into()),
+        ("cycles", s.cycles.to_string()),
+        ("fallbacks", s.fallback_count.to_string()),
+        ("late plans", s.late_plans.to_string()),
+        ("clamped commands", s.clamped_commands.to_string()),
+        ("t_c estimate", format!("{:.2} ms", s.tc_estimate_s * 1e3)),
+        ("estimator", s.estimator.clone()),
+    ];
+    rows.iter().map(|(k, v)| format!("{k:<17} {v}\n")).collect()
+}
+
+/// One telemetry record as JSON, every field by its Rust name.
+pub fn telemetry_json(t: &GuardTelemetry) -> serde_json::Value {
+    serde_json::json!({
+        "cycle_id": t.cycle_id,
+        "state_stamp_ns": t.state_stamp_ns,
+        "tc_observed_s": t.tc_observed_s,
+        "tc_estimate_s": t.tc_estimate_s,
+        "td_estimate_s": t.td_estimate_s,
+        "filter_prediction_s": t.filter_prediction_s,
+        "filter_p_s2": t.filter_p_s2,
+        "filter_q_s2": t.filter_q_s2,
+        "filter_r_s2": t.filter_r_s2,
+        "filter_gamma": t.filter_gamma,
+        "qp_solve_time_s": t.qp_solve_time_s,
+        "qp_iterations": t.qp_iterations,
+        "qp_status": t.qp_status,
+        "mode": t.mode,
+        "fallback_count": t.fallback_count,
+        "late_plans": t.late_plans,
+        "clamped_commands": t.clamped_commands,
+        "active_policy": t.active_policy_name(),
+        "faults": t.faults,
+    })
+}
+
+fn telemetry_line(t: &GuardTelemetry) -> String {
+    let mode = GuardMode::from_u32(t.mode).map_or("?", mode_name);
+    format!(
+        "cycle {:>7}  plant {:>9.3} s  policy {:<16} mode {:<12} t_c {:>6.2} ms  bound {:>6.2} ms  fallbacks {}  late {}  faults {:#x}",
+        t.cycle_id,
+        t.state_stamp_ns as f64 * 1e-9,
+        t.active_policy_name(),
+        mode,
+        t.tc_observed_s * 1e3,
+        t.tc_estimate_s * 1e3,
+        t.fallback_count,
+        t.late_plans,
+        t.faults
+    )
+}
+
+fn watch(
+    node: &DomainNode,
+    timeout: Duration,
+    every_s: f64,
+    count: u64,
+    json: bool,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        every_s.is_finite() && (0.0..=3600.0).contains(&every_s),
+        "--every-s must be in [0, 3600], got {every_s}"
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .context("installing the signal handler")?;
+    }
+    let telemetry = node.telemetry_subscriber(Wake::Event)?;
+    let every = Duration::from_secs_f64(every_s);
+    let mut printed = 0u64;
+    let mut last_seen = Instant::now();
+    let mut next_print = Instant::now();
+    let mut latest: Option<GuardTelemetry> = None;
+    while !stop.load(Ordering::SeqCst) {
+        if let Some(t) = telemetry.wait(Duration::from_millis(100))? {
+            latest = Some(t);
+            last_seen = Instant::now();
+            while let Some(t) = telemetry.try_receive()? {
+                latest = Some(t);
+            }
+        } else if last_seen.elapsed() > timeout {
+            return Err(Exit {
+                code: EXIT_NO_GUARD,
+                message: format!(
+                    "domain {:?}: no guard telemetry for {:.1} s",
+                    node.domain().as_str(),
+                    timeout.as_secs_f64()
+                ),
+            }
+            .into());
+        }
+        if Instant::now() >= next_print {
+            if let Some(t) = latest.take() {
+                if json {
+                    println!("{}", telemetry_json(&t));
+                } else {
+                    println!("{}", telemetry_line(&t));
+                }
+                printed += 1;
+                next_print = Instant::now() + every;
+                if count > 0 && printed >= count {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn values_are_parsed_in_order_bool_int_float_text() {
+        assert_eq!(parse_value("true", false), ParamValue::Bool(true));
+        assert_eq!(parse_value("-3", false), ParamValue::Int(-3));
+        assert_eq!(parse_value("2.5", false), ParamValue::Float(2.5));
+        assert_eq!(
+            parse_value("conformal:0.01", false),
+            ParamValue::Text("conformal:0.01".into())
+        );
+        assert_eq!(parse_value("5", true), ParamValue::Text("5".into()));
+    }
+
+    #[test]
+    fn the_table_names_every_field() {
+        let s = GuardStatus {
+            active_policy: "pp".into(),
+            backup_policy: None,
+            mode: GuardMode::MinimumRisk,
+            cycles: 7,
+            fallback_count: 1,
+            late_plans: 2,
+            clamped_commands: 3,
+            tc_estimate_s: 0.0312,
+            estimator: "influence".into(),
+        };
+        let t = status_table(&s);
+        for needle in [
+            "active policy     pp",
+            "minimum-risk",
+            "31.20 ms",
+            "influence",
+        ] {
+            assert!(t.contains(needle), "{needle:?} not in\n{t}");
+        }
+        let t = GuardTelemetry {
+            mode: 9,
+            ..Default::default()
+        };
+        assert!(telemetry_line(&t).contains("mode ?"));
+        assert_eq!(telemetry_json(&t)["mode"], 9);
+    }
+}

@@ -96,7 +96,7 @@ pub struct RunSection {
     /// How long to wait for the plant's first state at start-up, seconds.
     pub wait_for_plant_s: f64,
     /// On SIGINT/SIGTERM or at the end of `duration_s`: keep planning with the policy's
-    /// steering but brake at `guard.mrm_decel_mps2`, for up to this long or until the car
+    /// steering but brake at `guard.minimum_risk.safe_brake_mps2`, for up to this long or until the car
     /// stands, before exiting, seconds (0: exit at once; the plant's own timeout stops it).
     pub brake_on_exit_s: f64,
     /// The guard's clock takes the plant's time from the least-delayed state of this window,
@@ -203,11 +203,17 @@ impl RunConfig {
 
     /// Parses and validates TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let cfg: RunConfig = toml::from_str(text).map_err(|e| ConfigError::Toml {
+        let toml_err = |e| ConfigError::Toml {
             path: PathBuf::from("<text>"),
             source: Box::new(e),
-        })?;
+        };
+        let table: toml::Table = toml::from_str(text).map_err(toml_err)?;
+        if let Some(g) = table.get("guard").and_then(|g| g.as_table()) {
+            core::check_alias(g).map_err(|e| guard_err(e, &GuardConfig::default()))?;
+        }
+        let mut cfg: RunConfig = toml::from_str(text).map_err(toml_err)?;
         cfg.validate()?;
+        cfg.guard.resolve_aliases();
         Ok(cfg)
     }
 

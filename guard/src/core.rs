@@ -80,6 +80,7 @@ use serde::{Deserialize, Serialize};
 use crate::clock::{diff_s, secs_to_ns, Clock};
 use crate::envelope::{Envelope, EnvelopeCommand, EnvelopeLimits};
 use crate::estimators::{from_spec, DelayEstimator, EstimateError};
+use crate::minimum_risk::{MinimumRiskConfig, MinimumRiskPlanner, Strategy, VerifiedPath};
 use crate::plan_buffer::{PlanBuffer, PlanCommand};
 use crate::policy::{Plausibility, Policy, PolicyAnswer};
 use crate::precompensator::{CommandSink, Precompensator, SharedPlan};
@@ -151,7 +152,6 @@ impl ModelConfig {
 /// accel_min_mps2 = -8.0
 /// accel_max_mps2 = 4.0
 /// friction_mu = 1.0              # envelope: v^2 tan(delta) C_r / L <= mu g
-/// mrm_decel_mps2 = 4.0           # minimum-risk braking after the end of the buffer
 /// query_deadline_s = 0.005       # per policy query
 /// cycle_deadline_s = 0.03        # per cycle (all queries)
 /// stale_state_s = 0.1            # a state older than this is stale
@@ -174,6 +174,14 @@ impl ModelConfig {
 /// position_tolerance_m = 1.0
 /// speed_tolerance_mps = 1.0
 /// yaw_tolerance_rad = 0.2
+/// [minimum_risk]                 # the manoeuvre without a policy (guard::minimum_risk)
+/// strategy = "follow_path"       # or "hold_steering" (pre-issue-9, for comparison only)
+/// safe_brake_mps2 = 6.0          # braking on a straight (old key: mrm_decel_mps2)
+/// min_brake_mps2 = 1.0           # braking at least this, even at the friction limit
+/// friction_mu = 1.0              # tyre-road friction the braking may use
+/// friction_margin = 0.9          # share of the friction circle used
+/// lookahead_s = 0.4              # pure-pursuit preview time
+/// min_lookahead_m = 4.0          # shortest preview
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -190,7 +198,9 @@ pub struct GuardConfig {
     pub accel_min_mps2: f64,
     pub accel_max_mps2: f64,
     pub friction_mu: f64,
-    pub mrm_decel_mps2: f64,
+    /// The old name of `minimum_risk.safe_brake_mps2` (still read; giving both is an error).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mrm_decel_mps2: Option<f64>,
     pub query_deadline_s: f64,
     pub cycle_deadline_s: f64,
     pub stale_state_s: f64,
@@ -200,6 +210,7 @@ pub struct GuardConfig {
     pub model: ModelConfig,
     pub plausibility: Plausibility,
     pub state_check: StateCheckConfig,
+    pub minimum_risk: MinimumRiskConfig,
 }
 
 impl Default for GuardConfig {
@@ -217,7 +228,7 @@ impl Default for GuardConfig {
             accel_min_mps2: -8.0,
             accel_max_mps2: 4.0,
             friction_mu: 1.0,
-            mrm_decel_mps2: 4.0,
+            mrm_decel_mps2: None,
             query_deadline_s: 0.005,
             cycle_deadline_s: 0.03,
             stale_state_s: 0.1,
@@ -227,6 +238,7 @@ impl Default for GuardConfig {
             model: ModelConfig::default(),
             plausibility: Plausibility::default(),
             state_check: StateCheckConfig::default(),
+            minimum_risk: MinimumRiskConfig::default(),
         }
     }
 }
@@ -261,9 +273,25 @@ fn field_err(field: &'static str, value: impl ToString, why: &'static str) -> Co
 impl GuardConfig {
     /// Parses TOML (any subset of the fields) and validates it.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let cfg: GuardConfig = toml::from_str(text)?;
+        let table: toml::Table = toml::from_str(text)?;
+        check_alias(&table)?;
+        let mut cfg: GuardConfig = toml::from_str(text)?;
         cfg.validate()?;
+        cfg.resolve_aliases();
         Ok(cfg)
+    }
+
+    /// Moves the old key `mrm_decel_mps2` into `minimum_risk.safe_brake_mps2`.
+    pub fn resolve_aliases(&mut self) {
+        if let Some(v) = self.mrm_decel_mps2.take() {
+            self.minimum_risk.safe_brake_mps2 = v;
+        }
+    }
+
+    /// The braking of the minimum-risk manoeuvre on a straight (after the alias), m/s².
+    pub fn safe_brake_mps2(&self) -> f64 {
+        self.mrm_decel_mps2
+            .unwrap_or(self.minimum_risk.safe_brake_mps2)
     }
 
     /// The configuration as TOML (every field).
@@ -275,6 +303,7 @@ impl GuardConfig {
     /// error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let sc = &self.state_check;
+        let mr = &self.minimum_risk;
         crate::ranges::check_all(
             crate::ranges::GUARD,
             &[
@@ -288,7 +317,15 @@ impl GuardConfig {
                 ("accel_min_mps2", self.accel_min_mps2),
                 ("accel_max_mps2", self.accel_max_mps2),
                 ("friction_mu", self.friction_mu),
-                ("mrm_decel_mps2", self.mrm_decel_mps2),
+                // The old key when given (so the error names what the file says).
+                (
+                    if self.mrm_decel_mps2.is_some() {
+                        "mrm_decel_mps2"
+                    } else {
+                        "minimum_risk.safe_brake_mps2"
+                    },
+                    self.safe_brake_mps2(),
+                ),
                 ("query_deadline_s", self.query_deadline_s),
                 ("cycle_deadline_s", self.cycle_deadline_s),
                 ("stale_state_s", self.stale_state_s),
@@ -317,13 +354,30 @@ impl GuardConfig {
                 ("state_check.position_tolerance_m", sc.position_tolerance_m),
                 ("state_check.speed_tolerance_mps", sc.speed_tolerance_mps),
                 ("state_check.yaw_tolerance_rad", sc.yaw_tolerance_rad),
+                ("minimum_risk.min_brake_mps2", mr.min_brake_mps2),
+                ("minimum_risk.friction_mu", mr.friction_mu),
+                ("minimum_risk.friction_margin", mr.friction_margin),
+                ("minimum_risk.lookahead_s", mr.lookahead_s),
+                ("minimum_risk.min_lookahead_m", mr.min_lookahead_m),
             ],
         )?;
-        if self.mrm_decel_mps2 > -self.accel_min_mps2 {
+        let brake_key = if self.mrm_decel_mps2.is_some() {
+            "mrm_decel_mps2"
+        } else {
+            "minimum_risk.safe_brake_mps2"
+        };
+        if self.safe_brake_mps2() > -self.accel_min_mps2 {
             return Err(field_err(
-                "mrm_decel_mps2",
-                self.mrm_decel_mps2,
+                brake_key,
+                self.safe_brake_mps2(),
                 "must not exceed -accel_min_mps2",
+            ));
+        }
+        if mr.min_brake_mps2 > self.safe_brake_mps2() {
+            return Err(field_err(
+                "minimum_risk.min_brake_mps2",
+                mr.min_brake_mps2,
+                "must not exceed minimum_risk.safe_brake_mps2",
             ));
         }
         if self.query_deadline_s > self.cycle_deadline_s {
@@ -373,8 +427,25 @@ impl GuardConfig {
             friction_mu: self.friction_mu,
             wheelbase_m: self.model.wheelbase_m,
             c_r: self.model.c_r,
-            safe_brake_mps2: self.mrm_decel_mps2,
+            safe_brake_mps2: self.safe_brake_mps2(),
         }
+    }
+}
+
+/// `mrm_decel_mps2` and `minimum_risk.safe_brake_mps2` are one setting: giving both is an
+/// error (which would win is not obvious).
+pub fn check_alias(table: &toml::Table) -> Result<(), ConfigError> {
+    let new = table
+        .get("minimum_risk")
+        .and_then(|t| t.as_table())
+        .is_some_and(|t| t.contains_key("safe_brake_mps2"));
+    match table.get("mrm_decel_mps2") {
+        Some(v) if new => Err(ConfigError::Field {
+            field: "mrm_decel_mps2",
+            value: v.to_string(),
+            why: "is the old name of minimum_risk.safe_brake_mps2: give one of them",
+        }),
+        _ => Ok(()),
     }
 }
 
@@ -508,6 +579,8 @@ pub struct CoreCounters {
     pub plan_clamps: u64,
     pub qp_failures: u64,
     pub estimator_rejections: u64,
+    /// Minimum-risk plans written (a braking plan along the last verified path).
+    pub minimum_risk_plans: u64,
 }
 
 /// The guard core. See the module docs.
@@ -525,6 +598,15 @@ pub struct GuardCore {
     shared: Arc<SharedPlan>,
     fill_envelope: Envelope,
     u_ref: [f64; MAX_HORIZON],
+    /// The path of the plan being computed (promoted to `verified_path` when written).
+    candidate_path: (u64, VerifiedPath),
+    /// The path of the last plan written for a healthy policy (the minimum-risk manoeuvre's).
+    verified_path: VerifiedPath,
+    /// `verified_path` changed since the planner resampled it.
+    path_changed: bool,
+    mrm: MinimumRiskPlanner,
+    /// The last state the state check believed (the manoeuvre's start when a state is refused).
+    last_good: Option<VehicleState>,
     cycle_id: u64,
     prev_tc_s: f64,
     counters: CoreCounters,
@@ -554,6 +636,8 @@ impl GuardCore {
         backup: Option<Box<dyn Policy>>,
     ) -> Result<Self, ConfigError> {
         cfg.validate()?;
+        let mut cfg = cfg;
+        cfg.resolve_aliases();
         let estimator = build_estimator(&cfg.delay)?;
         let qp = StepResponseQp::new(cfg.qp_params())?;
         let dt_ns = secs_to_ns(cfg.dt_s);
@@ -561,7 +645,7 @@ impl GuardCore {
         // Each plan leaves at most one cut slot behind; plans come at most once per cycle.
         let capacity =
             (4 * history_ns.div_ceil(dt_ns.max(1)) as usize + 2 * cfg.horizon + 16).max(1024);
-        let shared = SharedPlan::new(PlanBuffer::new(capacity, history_ns, cfg.mrm_decel_mps2));
+        let shared = SharedPlan::new(PlanBuffer::new(capacity, history_ns, cfg.safe_brake_mps2()));
         // The pre-compensator's envelope bounds the steering rate per planning slot too.
         shared.set_rate_window_ns(dt_ns);
         Ok(Self {
@@ -582,6 +666,11 @@ impl GuardCore {
             backup_rollout: Rollout::default(),
             shared,
             u_ref: [0.0; MAX_HORIZON],
+            candidate_path: (0, VerifiedPath::default()),
+            verified_path: VerifiedPath::default(),
+            path_changed: false,
+            mrm: MinimumRiskPlanner::new(),
+            last_good: None,
             cycle_id: 0,
             prev_tc_s: f64::NAN,
             counters: CoreCounters::default(),
@@ -629,6 +718,9 @@ impl GuardCore {
         if shift_ns != 0 {
             tracing::warn!(shift_ns, "plant timebase moved; buffer rebased");
             self.shared.rebase(shift_ns);
+            if let Some(s) = &mut self.last_good {
+                s.stamp_ns = s.stamp_ns.saturating_add_signed(shift_ns);
+            }
         }
     }
 
@@ -786,9 +878,13 @@ impl GuardCore {
             });
             pending.mode = self.display_mode(mode);
             pending.transition = self.new_transition(before);
+            if mode == GuardMode::MinimumRisk {
+                self.plan_minimum_risk(&mut pending, None, t0);
+            }
             pending.planned_ns = clock.now_ns();
             return pending;
         }
+        self.last_good = Some(*state);
         self.shared.set_measured_speed_mps(state.speed_mps);
 
         // Step 2-3: where the plan starts and the state it starts from.
@@ -893,6 +989,7 @@ impl GuardCore {
             ),
             GuardMode::Backup => (CommandSource::Backup, true),
             GuardMode::MinimumRisk => {
+                self.plan_minimum_risk(&mut pending, Some(state), t0);
                 pending.planned_ns = clock.now_ns();
                 return pending;
             }
@@ -962,11 +1059,20 @@ impl GuardCore {
                 pending.transition = self.new_transition(before);
                 pending.active_policy = [0; ipc_schema::POLICY_NAME_CAPACITY];
                 pending.source = CommandSource::MinimumRisk;
+                if mode == GuardMode::MinimumRisk {
+                    self.plan_minimum_risk(&mut pending, Some(state), t0);
+                }
                 pending.planned_ns = clock.now_ns();
                 return pending;
             }
             let u = self.qp.solution();
             let states = rollout.states();
+            let end_kappa = rollout
+                .actions()
+                .last()
+                .map_or(0.0, |a| self.model.curvature_per_m(a.steering_rad));
+            self.candidate_path.0 = self.cycle_id;
+            self.candidate_path.1.set(states, end_kappa);
             for k in 0..n {
                 let speed = states[k]
                     .v_mps
@@ -1041,6 +1147,12 @@ impl GuardCore {
                     late = o.late;
                     slots_written = o.slots_written;
                     self.counters.plans_written += 1;
+                    if plan.source == CommandSource::MinimumRisk {
+                        self.counters.minimum_risk_plans += 1;
+                    } else if self.candidate_path.0 == plan.cycle_id {
+                        self.verified_path = self.candidate_path.1;
+                        self.path_changed = true;
+                    }
                     if late {
                         tracing::debug!(tc_s, tc_hat_s = plan.tc_estimate_s, "late plan");
                     }
@@ -1048,7 +1160,12 @@ impl GuardCore {
                 // The envelope made every command finite, so this is a bug, not an input.
                 Err(e) => tracing::error!(error = %e, "plan not written"),
             }
-            if let Some(est) = self.estimator.as_mut() {
+            // A minimum-risk plan asks no policy: its time is not the computation time.
+            if let Some(est) = self
+                .estimator
+                .as_mut()
+                .filter(|_| plan.source != CommandSource::MinimumRisk)
+            {
                 if let Err(e) = est.observe(tc_s) {
                     self.counters.estimator_rejections += 1;
                     tracing::warn!(error = %e, "estimator refused t_c");
@@ -1112,6 +1229,85 @@ impl GuardCore {
             first_command: plan.commands().first().copied(),
             qp,
         }
+    }
+
+    /// The minimum-risk plan ([`crate::minimum_risk`]) into `pending`: from `state` (or, when
+    /// it was refused, the last believed state), shifted through the buffer to the plan's first
+    /// slot like any plan, along the last verified path. Nothing without a path, with the
+    /// `hold_steering` strategy, or when the last believed state is older than the buffer's
+    /// history (the shift could not reach it).
+    fn plan_minimum_risk(
+        &mut self,
+        pending: &mut PendingPlan,
+        state: Option<&VehicleState>,
+        t0: u64,
+    ) {
+        let mr = self.cfg.minimum_risk;
+        if mr.strategy != Strategy::FollowPath || self.verified_path.is_empty() {
+            return;
+        }
+        let Some(st) = state.copied().or(self.last_good) else {
+            return;
+        };
+        if st.stamp_ns > t0.saturating_add(self.dt_ns)
+            || diff_s(t0, st.stamp_ns) > self.cfg.buffer_history_s
+        {
+            return;
+        }
+        if self.path_changed {
+            self.mrm.set_path(
+                &self.verified_path,
+                crate::minimum_risk::PATH_CAPACITY as f64 * crate::minimum_risk::PATH_SPACING_M,
+            );
+            self.path_changed = false;
+        }
+        let first_slot_ns = t0.saturating_add(secs_to_ns(pending.tc_estimate_s));
+        let x0 = {
+            let buf = self.shared.buffer();
+            let s = shift_state(
+                &self.model,
+                &kinematic_from_state(&st),
+                st.stamp_ns,
+                first_slot_ns.saturating_add(self.t_a_ns),
+                self.t_a_ns,
+                &buf,
+                self.cfg.shift_substep_s,
+            );
+            self.fill_envelope.seed_history(
+                buf.steering_changes(first_slot_ns.saturating_sub(self.dt_ns), first_slot_ns),
+            );
+            s.state
+        };
+        let n = self.mrm.plan(
+            &mr,
+            &self.model,
+            &x0,
+            st.speed_mps * st.yaw_rate_radps,
+            self.cfg.dt_s,
+            &mut pending.commands,
+        );
+        for k in 0..n {
+            let c = pending.commands[k];
+            let valid_from = first_slot_ns.saturating_add(self.dt_ns.saturating_mul(k as u64));
+            let v = self.fill_envelope.apply(
+                EnvelopeCommand {
+                    steering_rad: c.steering_rad,
+                    accel_mps2: c.accel_mps2,
+                },
+                valid_from,
+                c.speed_mps.max(st.speed_mps.abs()),
+            );
+            pending.plan_clamps += u32::from(v.clamped);
+            pending.commands[k] = PlanCommand {
+                steering_rad: v.command.steering_rad,
+                accel_mps2: v.command.accel_mps2,
+                speed_mps: c.speed_mps.max(st.speed_mps.abs()),
+            };
+        }
+        pending.len = n;
+        pending.first_slot = FirstSlot::At(first_slot_ns);
+        pending.source = CommandSource::MinimumRisk;
+        pending.shifted = Some(x0);
     }
 
     fn tc_bound_s(&self) -> f64 {
@@ -1466,13 +1662,28 @@ mod tests {
             "fallback in the faulty cycle"
         );
         assert_eq!(r10.fault, Some(Fault::Policy(PolicyFault::Dead)));
-        assert_eq!(r10.slots_written, 0);
         assert_eq!(r10.telemetry.fallback_count, 1);
-        // The buffer is not written while in minimum risk...
-        assert_eq!(l.core.shared_plan().buffer().safe_end_ns(), safe_end);
-        // ...and the car comes to a stop (31 cycles = 1.24 s: 20 m/s at 4 m/s^2 needs 5 s,
-        // so check the deceleration instead).
-        assert!(l.plant.v_mps < 20.0 - 4.0 * 0.8, "v = {}", l.plant.v_mps);
+        // The faulty cycle replaced the rest of the primary's plan by a braking plan (issue 9:
+        // nothing of a plan that may accelerate is executed after entering minimum risk)...
+        assert_eq!(r10.slots_written, MAX_HORIZON);
+        let first = r10.first_command.unwrap();
+        assert!(first.accel_mps2 < 0.0, "{first:?}");
+        {
+            let shared = l.core.shared_plan();
+            let buf = shared.buffer();
+            assert!(buf.safe_end_ns() > safe_end);
+            let now = l.t_ns;
+            let future: Vec<_> = buf.slots().iter().filter(|s| s.end_ns > now).collect();
+            assert!(!future.is_empty());
+            assert!(future
+                .iter()
+                .all(|s| s.source == CommandSource::MinimumRisk && s.command.accel_mps2 < 0.0));
+        }
+        assert!(l.core.counters().minimum_risk_plans >= 30);
+        // ...and the car comes to a stop on its lane (31 cycles = 1.24 s: 20 m/s at the
+        // default 6 m/s^2 needs 3.3 s, so check the deceleration and the path instead).
+        assert!(l.plant.v_mps < 20.0 - 5.0 * 1.0, "v = {}", l.plant.v_mps);
+        assert!(l.plant.y_m.abs() < 0.3, "y = {}", l.plant.y_m);
         let stats = l.core.shared_plan().stats();
         assert!(stats.minimum_risk_ticks > 800);
         // Recovery: healthy from cycle 41, primary again at cycle 43 (K = 3).
@@ -1606,16 +1817,23 @@ mod tests {
             r.fault
         );
         assert_eq!(r.mode, GuardMode::MinimumRisk);
-        assert_eq!(r.slots_written, 0);
-        // The rest of the safe buffer is on the new timebase: it plays out, then brakes.
+        // The buffer is on the new timebase, and its future is the minimum-risk plan from the
+        // last believed state (rebased with it) from the plan's first slot on.
+        assert_eq!(r.slots_written, MAX_HORIZON);
         let end_after = pre_shared.buffer().safe_end_ns().unwrap();
-        assert_eq!(
-            end_after as i64 - end_before as i64,
-            MS as i64 - old_now as i64
-        );
+        assert!(end_after > clock.now_ns(), "{end_after}");
+        let slots = pre_shared.buffer().slots().to_vec();
+        let mrm_from = slots
+            .iter()
+            .find(|s| s.source == CommandSource::MinimumRisk)
+            .unwrap()
+            .start_ns;
+        assert!(mrm_from <= clock.now_ns() + 20 * MS, "{mrm_from}");
+        let _ = end_before;
         let mut pre = core.precompensator(RecordingSink::default());
-        let cmd = pre.tick(clock.now_ns()).unwrap();
-        assert_eq!(cmd.source, CommandSource::Primary as u32);
+        let cmd = pre.tick(mrm_from).unwrap();
+        assert_eq!(cmd.source, CommandSource::MinimumRisk as u32);
+        assert!(cmd.accel_mps2 < 0.0);
         // Cycling goes on in the new epoch; K healthy cycles later the primary is back.
         let modes: Vec<GuardMode> = (1..=3)
             .map(|k| {
@@ -1679,7 +1897,11 @@ mod tests {
             r.fault
         );
         assert_eq!(r.mode, GuardMode::MinimumRisk);
-        assert_eq!(r.slots_written, 0);
+        // Not planned on: the minimum-risk plan starts from the last believed state (straight
+        // ahead, so no steering), braking.
+        assert_eq!(r.slots_written, MAX_HORIZON);
+        let c = r.first_command.unwrap();
+        assert!(c.accel_mps2 < 0.0 && c.steering_rad.abs() < 0.01, "{c:?}");
         let s = straight(21, 0);
         clock.set_ns(s.stamp_ns + MS);
         let r = core.cycle(&s, &clock);
@@ -1708,12 +1930,16 @@ mod tests {
             r.fault
         );
         assert_eq!(r.mode, GuardMode::MinimumRisk);
-        assert_eq!(r.slots_written, 0);
+        // Not planned on: the minimum-risk plan starts from the last believed state (straight
+        // ahead, so no steering), braking.
+        assert_eq!(r.slots_written, MAX_HORIZON);
+        let c = r.first_command.unwrap();
+        assert!(c.accel_mps2 < 0.0 && c.steering_rad.abs() < 0.01, "{c:?}");
         assert_eq!(core.state_check_counters().implausible, 1);
     }
 
     #[test]
-    fn a_qp_failure_is_a_counted_flagged_fault_that_plans_nothing_and_never_reads_primary() {
+    fn a_qp_failure_is_a_counted_flagged_fault_that_writes_only_braking_and_never_reads_primary() {
         let mut c = cfg("constant:0.01");
         c.healthy_cycles_to_recover = 2;
         let mut core = core_with(c, Box::new(InProcess::new("lk", lane_keep)));
@@ -1733,7 +1959,10 @@ mod tests {
             clock.set_ns(s.stamp_ns + MS);
             let r = core.cycle(&s, &clock);
             assert_eq!(r.mode, GuardMode::MinimumRisk, "k = {k}");
-            assert_eq!(r.slots_written, 0);
+            // Only the minimum-risk plan is written (braking along the last verified path).
+            if let Some(c) = r.first_command {
+                assert!(c.accel_mps2 < 0.0, "k = {k}: {c:?}");
+            }
             if r.qp.is_some() {
                 assert!(
                     matches!(r.fault, Some(Fault::QpFailed { .. })),
@@ -1744,9 +1973,16 @@ mod tests {
                 assert_eq!(r.telemetry.qp_status, GuardTelemetry::QP_FAILED);
             }
         }
-        // Nothing was written: the rest of the last verified plan, then the minimum-risk
-        // command.
-        assert_eq!(core.shared_plan().buffer().safe_end_ns(), end);
+        // Nothing of a failed plan was written: the buffer's future is the minimum-risk plan.
+        assert!(core.shared_plan().buffer().safe_end_ns() > end);
+        let now = clock.now_ns();
+        assert!(core
+            .shared_plan()
+            .buffer()
+            .slots()
+            .iter()
+            .filter(|s| s.start_ns > now + 40 * MS)
+            .all(|s| s.source == CommandSource::MinimumRisk));
         let failures = core.counters().qp_failures;
         assert!(failures >= 3, "{failures}");
         // Valid weights again: back to the primary after K = 2 cycles with a solved QP.

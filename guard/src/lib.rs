@@ -19,6 +19,7 @@ pub mod envelope;
 pub mod estimators;
 pub mod influence;
 pub mod live;
+pub mod minimum_risk;
 pub mod mlp_policy;
 pub mod plan_a;
 pub mod plan_buffer;

@@ -9,10 +9,10 @@
 //! future, never the past the actuator has already been sent, and it is counted.
 //!
 //! After the end of the last plan (the end of the safe buffer) the buffer answers with the
-//! minimum-risk command: the steering of the last slot held, braking at the configured rate
-//! (issue 5, "play out the rest of the safe buffer, then brake to a stop with the steering held
-//! on the last safe plan"). So if the planner stops writing, for any reason, the
-//! pre-compensator brings the car to a stop by itself.
+//! minimum-risk command: the steering of the last slot held, braking at the configured rate, or,
+//! when the last slot is itself a minimum-risk plan's ([`crate::minimum_risk`]), at that slot's
+//! braking (friction-limited where the plan left it). So if the planner stops writing, for any
+//! reason, the pre-compensator brings the car to a stop by itself.
 //!
 //! Storage is a vector of fixed capacity allocated once; writing never allocates.
 
@@ -238,9 +238,14 @@ impl PlanBuffer {
     }
 
     fn minimum_risk_after(&self, s: &Slot) -> BufferedCommand {
+        let accel_mps2 = if s.source == CommandSource::MinimumRisk && s.command.accel_mps2 < 0.0 {
+            s.command.accel_mps2
+        } else {
+            -self.mrm_decel_mps2
+        };
         BufferedCommand {
             steering_rad: s.command.steering_rad,
-            accel_mps2: -self.mrm_decel_mps2,
+            accel_mps2,
             speed_mps: s.command.speed_mps,
             valid_from_ns: s.end_ns,
             source: CommandSource::MinimumRisk,

@@ -69,7 +69,7 @@ pub struct TickCounters {
     /// Ticks that came more than one period late (live runner only).
     pub missed_ticks: AtomicU64,
     pub sink_errors: AtomicU64,
-    /// Ticks in the minimum-risk command (after the end of the safe buffer).
+    /// Ticks in a minimum-risk command (a minimum-risk plan, or after the end of the safe buffer).
     pub minimum_risk_ticks: AtomicU64,
 }
 

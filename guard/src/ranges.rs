@@ -13,7 +13,7 @@
 //! every corner of the `[guard]` ranges it depends on (`dt_s`, `horizon`, `q_ac`, `r_ac`,
 //! `steering_max_rad`, `steering_rate_max_radps`, `model.k_delta_per_s`).
 //!
-//! Relations between keys (`mrm_decel_mps2 <= -accel_min_mps2`, `query_deadline_s <=
+//! Relations between keys (`minimum_risk.safe_brake_mps2 <= -accel_min_mps2`, `query_deadline_s <=
 //! cycle_deadline_s`, the shift's history, ...) are checked by the configuration types after
 //! the ranges.
 
@@ -145,6 +145,12 @@ pub const GUARD: &[Param] = &[
     real("accel_max_mps2", Range::above(0.0, 50.0)),
     real("friction_mu", Range::above(0.0, 3.0)),
     real("mrm_decel_mps2", Range::above(0.0, 50.0)),
+    real("minimum_risk.safe_brake_mps2", Range::above(0.0, 50.0)),
+    real("minimum_risk.min_brake_mps2", Range::above(0.0, 50.0)),
+    real("minimum_risk.friction_mu", Range::above(0.0, 3.0)),
+    real("minimum_risk.friction_margin", Range::above(0.0, 1.0)),
+    real("minimum_risk.lookahead_s", Range::closed(0.0, 5.0)),
+    real("minimum_risk.min_lookahead_m", Range::closed(0.5, 100.0)),
     real("query_deadline_s", Range::above(0.0, 1.0)),
     real("cycle_deadline_s", Range::above(0.0, 1.0)),
     real("stale_state_s", Range::above(0.0, 10.0)),

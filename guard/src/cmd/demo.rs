@@ -655,6 +655,11 @@ fn mode_run(
         },
         first_failure: None,
         success: off == 0 && loc == 0,
+        faults: Vec::new(),
+        stopped_on_track: None,
+        stop_time_s: None,
+        max_lateral_error_after_fault_m: None,
+        speed_at_fault_mps: None,
     };
     Ok(ModeRun {
         summary,

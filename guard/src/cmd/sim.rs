@@ -32,6 +32,11 @@ pub struct Args {
     /// Do not write CSV or PNG files.
     #[arg(long)]
     pub no_files: bool,
+    /// Inject a fault into every mode: KIND@T_S, KIND one of crash, hang, nan, state-jump,
+    /// plant-restart, at plant time T_S seconds (repeatable; guard::sim::fault). The JSON and
+    /// the table then give stopped_on_track, stop_time_s and max_lateral_error_after_fault_m.
+    #[arg(long = "fault", value_name = "KIND@T_S")]
+    pub faults: Vec<guard::sim::fault::InjectedFault>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -49,6 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(c) = args.constant_bound {
         setup.set_constant_bound_s(c)?;
     }
+    setup.faults = args.faults.clone();
     let keep = Keep {
         traces: !args.no_files,
         csv: !args.no_files,

@@ -15,7 +15,7 @@
 //! probe (or time out: the watchdog then holds the minimum-risk manoeuvre until it answers),
 //! start the pre-compensator, then plan. At the end (a stop request or the configured
 //! duration) the guard brings the car to a controlled stop: it keeps planning with the
-//! policies' steering but brakes at `guard.mrm_decel_mps2` instead of their acceleration, until
+//! policies' steering but brakes at `guard.minimum_risk.safe_brake_mps2` instead of their acceleration, until
 //! the car stands or `run.brake_on_exit_s` has passed (control requests other than `GetStatus`
 //! are refused meanwhile); then it stops the pre-compensator (the plant's own timeout brakes
 //! whatever is left).
@@ -612,10 +612,10 @@ impl LiveGuard {
     }
 
     /// From now on the policies' steering is planned with as before, but their acceleration is
-    /// replaced by braking at `guard.mrm_decel_mps2`: a stop under control, on the track. A dead
+    /// replaced by braking at `guard.minimum_risk.safe_brake_mps2`: a stop under control, on the track. A dead
     /// policy still sends the watchdog to the minimum-risk manoeuvre (which brakes as well).
     fn begin_stop(&mut self, event: &mut Option<String>) {
-        let decel = self.cfg.guard.mrm_decel_mps2;
+        let decel = self.cfg.guard.safe_brake_mps2();
         let old = self
             .core
             .replace_primary(Box::new(StoppingPolicy::placeholder()));

@@ -14,7 +14,8 @@
 //! | `steering_max_rad`, `steering_rate_max_radps` | the vehicle's actuator limits |
 //! | `accel_min_mps2`, `accel_max_mps2` | `-brake_max_mps2`, `accel_max_mps2` of the vehicle |
 //! | `friction_mu` | the vehicle's `mu * min(D_front, D_rear)` (its tyres' friction limit) |
-//! | `mrm_decel_mps2` | the core's default, capped at the vehicle's braking |
+//! | `minimum_risk.friction_mu` | the vehicle's `mu * min(D_front, D_rear)` (the braking's friction circle) |
+//! | `minimum_risk.safe_brake_mps2` | `friction_margin * friction_mu * g`, at most the vehicle's braking |
 //! | `delay` | set per mode (see [`Mode`]); giving it here is an error (it would be ignored): set `[guard.sim] influence`, `calibrated` or `constant_bound_s` |
 //!
 //! Anything else keeps `GuardConfig`'s defaults. Setting a field overrides the derivation, e.g.
@@ -257,6 +258,8 @@ pub struct SimSetup {
     /// Things that are not errors but are likely mistakes (a trace in milliseconds), for the
     /// command to print.
     pub warnings: Vec<String>,
+    /// Faults injected into every mode (`guard sim --fault`; none by default).
+    pub faults: Vec<super::fault::InjectedFault>,
 }
 
 impl SimSetup {
@@ -289,6 +292,7 @@ impl SimSetup {
             delay_model,
             constant_bound_s,
             warnings,
+            faults: Vec::new(),
         };
         // A bound derived from a trace in the wrong unit fails its range: say why.
         setup.validate().map_err(|e| match setup.warnings.first() {
@@ -405,7 +409,13 @@ pub fn guard_config(
     cfg.model.wheelbase_m = vehicle.wheelbase_m();
     cfg.model.c_r = vehicle.c_r;
     cfg.model.k_delta_per_s = vehicle.k_delta_per_s;
-    cfg.mrm_decel_mps2 = cfg.mrm_decel_mps2.min(vehicle.brake_max_mps2);
+    // The manoeuvre brakes within the tyres' friction circle: on a straight at the margin's
+    // share of mu g, at most the vehicle's braking.
+    let mr = &mut cfg.minimum_risk;
+    mr.friction_mu = (vehicle.max_lateral_accel_mps2() / GRAVITY_MPS2).min(3.0);
+    mr.safe_brake_mps2 =
+        (mr.friction_margin * mr.friction_mu * GRAVITY_MPS2).min(vehicle.brake_max_mps2);
+    mr.min_brake_mps2 = mr.min_brake_mps2.min(mr.safe_brake_mps2);
     // Any history the shift could need, whatever the scenario's t_a.
     cfg.buffer_history_s = cfg
         .buffer_history_s
@@ -422,6 +432,7 @@ pub fn guard_config(
                 ),
             ));
         }
+        crate::core::check_alias(&user)?;
         if let Some(sim) = user.remove("sim") {
             settings = sim
                 .try_into()
@@ -437,6 +448,7 @@ pub fn guard_config(
     // Set per mode.
     cfg.delay = "none".into();
     cfg.validate()?;
+    cfg.resolve_aliases();
     Ok((cfg, settings))
 }
 

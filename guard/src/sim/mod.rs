@@ -8,13 +8,15 @@
 //! - [`report`]: all modes of a scenario ([`run_modes`]), the table, JSON and CSV output;
 //! - [`plots`]: the PNG plots (paths on the track, lateral error over distance, measured vs
 //!   estimated computation time);
-//! - [`sweep`]: the robustness sweep over a grid of scenario variations.
+//! - [`sweep`]: the robustness sweep over a grid of scenario variations;
+//! - [`fault`]: faults injected into a run (`--fault KIND@T_S`).
 //!
 //! The guard itself is `guard::core::GuardCore`, driven through its `plan` / `commit` split so
 //! that the moment a plan becomes available (`t + t_c`) is explicit; the pre-compensator is
 //! `guard::precompensator::Precompensator::tick`. Nothing here re-implements them.
 
 pub mod config;
+pub mod fault;
 pub mod plots;
 pub mod report;
 pub mod run;

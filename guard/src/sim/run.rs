@@ -31,6 +31,7 @@
 //! track bound (it would have hit the barrier), or if the state stops being finite. Leaving the
 //! track by less is an off-track event; the car may come back and carry on.
 
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 
 use ipc_schema::ActuatorCommand;
@@ -41,13 +42,14 @@ use policy_example::unguarded::vehicle_state;
 use policy_example::DrivingPolicy;
 use serde::Serialize;
 
-use crate::clock::{secs_to_ns, SimClock};
+use crate::clock::{secs_to_ns, Clock, SimClock};
 use crate::core::{GuardCore, PendingPlan};
 use crate::mlp_policy::MlpPolicy;
-use crate::policy::Policy;
+use crate::policy::{Policy, PolicyAnswer, PolicyFault};
 use crate::precompensator::{Precompensator, SinkError};
 
 use super::config::{Mode, SimError, SimSetup};
+use super::fault::{FaultKind, InjectedFault, STATE_JUMP_M};
 
 /// Detection and statistics sampling period (the plant's 1 kHz).
 const SAMPLE_NS: u64 = 1_000_000;
@@ -134,6 +136,19 @@ pub struct ModeSummary {
     pub first_failure: Option<Failure>,
     /// No off-track, no loss of control, and the scenario's laps (if it sets any) completed.
     pub success: bool,
+    /// The faults injected (`guard sim --fault`, [`super::fault`]); the fields below are
+    /// measured from the first of them (`None` without faults).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<InjectedFault>,
+    /// The car came to a standstill after the first fault (and stood for the run's
+    /// [`STOPPED_FOR_NS`]) with no off-track event or loss of control after the fault.
+    pub stopped_on_track: Option<bool>,
+    /// From the first fault to standstill, s (`None`: it did not stop).
+    pub stop_time_s: Option<f64>,
+    /// Largest |lateral error| from the first fault to the end of the run, m.
+    pub max_lateral_error_after_fault_m: Option<f64>,
+    /// True speed when the first fault happened, m/s.
+    pub speed_at_fault_mps: Option<f64>,
 }
 
 /// A recorded sample (every `record_period_s`).
@@ -221,6 +236,49 @@ fn no_sink(_: &ActuatorCommand) -> Result<(), SinkError> {
     Ok(())
 }
 
+/// The policy fault in force (`0`: none), shared by the harness and [`FaultyPolicy`].
+const HEALTHY: u8 = 0;
+
+fn policy_fault_code(k: FaultKind) -> u8 {
+    match k {
+        FaultKind::Crash => 1,
+        FaultKind::Hang => 2,
+        FaultKind::Nan => 3,
+        FaultKind::StateJump | FaultKind::PlantRestart => HEALTHY,
+    }
+}
+
+/// The guard's primary with the injected policy faults: dead, hung (a timeout: the harness
+/// makes the cycle last its deadline) or answering NaN once the harness says so.
+struct FaultyPolicy {
+    inner: MlpPolicy,
+    fault: Arc<AtomicU8>,
+}
+
+impl Policy for FaultyPolicy {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    fn query(
+        &mut self,
+        cycle_id: u64,
+        state: &ipc_schema::VehicleState,
+        deadline_ns: u64,
+        clock: &dyn Clock,
+    ) -> Result<PolicyAnswer, PolicyFault> {
+        match self.fault.load(Ordering::Relaxed) {
+            1 => Err(PolicyFault::Dead),
+            2 => Err(PolicyFault::Timeout),
+            3 => Ok(PolicyAnswer {
+                steering_rad: f64::NAN,
+                accel_mps2: f64::NAN,
+            }),
+            _ => self.inner.query(cycle_id, state, deadline_ns, clock),
+        }
+    }
+}
+
 /// Running statistics at the sample rate.
 #[derive(Default)]
 struct Stats {
@@ -263,10 +321,24 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     let mut delays = setup.delay_model.sampler(compute_delay_seed(sc.seed))?;
 
     let policy = Arc::new(setup.policy.clone());
+    let policy_fault = Arc::new(AtomicU8::new(HEALTHY));
+    let mut faults: Vec<InjectedFault> = setup.faults.clone();
+    faults.sort_by_key(InjectedFault::at_ns);
+    let first_fault_ns = faults.first().map(InjectedFault::at_ns);
+    // Faults not yet happened (from the back: the next is last).
+    let mut to_come: Vec<InjectedFault> = faults.iter().rev().copied().collect();
+    let mut jump_due = false;
+    let mut restart_due = false;
+    // The plant's current epoch (plant-restart): its start, and the sequence number there.
+    let (mut epoch_ns, mut epoch_seq) = (0u64, 0u64);
+    let mut cycle_deadline_ns = 0u64;
     let mut driver = if mode.is_guarded() {
         let cfg = setup.guard_config(mode)?;
-        let primary: Box<dyn Policy> =
-            Box::new(MlpPolicy::new("policy_example", (*policy).clone()));
+        cycle_deadline_ns = secs_to_ns(cfg.cycle_deadline_s);
+        let primary: Box<dyn Policy> = Box::new(FaultyPolicy {
+            inner: MlpPolicy::new("policy_example", (*policy).clone()),
+            fault: policy_fault.clone(),
+        });
         let core = GuardCore::new(cfg, primary, None)?;
         let pre = core.precompensator(no_sink as fn(&ActuatorCommand) -> Result<(), SinkError>);
         Driver::Guard {
@@ -314,9 +386,27 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     let mut seq = 0u64;
     let mut first_failure = None;
     let mut moving_ns = 0u64;
+    let mut max_lat_after_fault = 0.0f64;
+    let mut speed_at_fault = None;
     let end;
 
     loop {
+        // Faults due by now.
+        while to_come.last().is_some_and(|f| f.at_ns() <= now_ns) {
+            let Some(f) = to_come.pop() else { break };
+            tracing::debug!(fault = %f, "fault injected");
+            if speed_at_fault.is_none() {
+                speed_at_fault = Some(plant.state().speed_mps);
+            }
+            match f.kind {
+                k if k.is_policy_fault() => {
+                    policy_fault.store(policy_fault_code(k), Ordering::Relaxed)
+                }
+                FaultKind::StateJump => jump_due = true,
+                _ => restart_due = true,
+            }
+        }
+        let guard_ns = |t: u64| t.saturating_sub(epoch_ns);
         // 1. A computed command becomes available.
         if pending.at_ns().is_some_and(|t| t <= now_ns) {
             match std::mem::replace(&mut pending, Pending::None) {
@@ -325,7 +415,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
                 } => plant.send_command(steering, accel)?,
                 Pending::Plan { at_ns, plan } => {
                     if let Driver::Guard { core, .. } = &mut driver {
-                        let report = core.commit(*plan, at_ns);
+                        let report = core.commit(*plan, guard_ns(at_ns));
                         let est = report.telemetry.tc_estimate_s;
                         if est.is_finite() && core.delay_spec() != "none" {
                             est_sum += est;
@@ -352,7 +442,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         // 2. Pre-compensator tick.
         if let Driver::Guard { pre, .. } = &mut driver {
             if now_ns >= next_tick_ns {
-                if let Some(cmd) = pre.tick(now_ns) {
+                if let Some(cmd) = pre.tick(guard_ns(now_ns)) {
                     plant.send_command(cmd.steering_rad, cmd.accel_mps2)?;
                 }
                 next_tick_ns = now_ns + tick_ns;
@@ -360,17 +450,46 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         }
         // 3. A cycle starts.
         if matches!(pending, Pending::None) && now_ns >= next_cycle_ns {
+            if std::mem::take(&mut restart_due) {
+                // The plant's time and sequence start again; the guard's clock follows (as the
+                // live plant clock does on a new epoch) and its buffer moves with it.
+                let shift = -(now_ns.saturating_sub(epoch_ns) as i64);
+                epoch_ns = now_ns;
+                epoch_seq = seq;
+                if let Driver::Guard { core, .. } = &mut driver {
+                    core.rebase_time(shift);
+                }
+            }
+            let guard_ns = |t: u64| t.saturating_sub(epoch_ns);
             let measured = plant.measure();
-            let state = vehicle_state(&measured, seq);
+            let mut state = vehicle_state(&measured, seq - epoch_seq);
+            state.stamp_ns = guard_ns(state.stamp_ns);
+            if std::mem::take(&mut jump_due) {
+                state.x_m -= STATE_JUMP_M * state.yaw_rad.sin();
+                state.y_m += STATE_JUMP_M * state.yaw_rad.cos();
+            }
             seq += 1;
-            let tc_s = if ideal { 0.0 } else { delays.next_s() };
+            let fault_now = policy_fault.load(Ordering::Relaxed);
+            if !mode.is_guarded() && (fault_now == 1 || fault_now == 2) {
+                // A dead or hung policy sends nothing: the plant holds its last command.
+                next_cycle_ns = now_ns + period_ns;
+                continue;
+            }
+            let mut tc_s = if ideal { 0.0 } else { delays.next_s() };
+            if fault_now == 2 {
+                // A hung policy: the cycle waits for it until its deadline.
+                tc_s = tc_s.max(cycle_deadline_ns as f64 * 1e-9);
+            }
             let tc_ns = secs_to_ns(tc_s);
             cycles += 1;
             tc_sum += tc_s;
             tc_max = tc_max.max(tc_s);
             match &mut driver {
                 Driver::Direct { policy } => {
-                    let a = policy.act(&state);
+                    let mut a = policy.act(&state);
+                    if fault_now == 3 {
+                        a.steering_rad = f64::NAN;
+                    }
                     // A non-finite answer is not sent; the plant holds the previous command.
                     if a.is_finite() {
                         if tc_ns == 0 {
@@ -385,7 +504,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
                     }
                 }
                 Driver::Guard { core, clock, .. } => {
-                    clock.set_ns(now_ns);
+                    clock.set_ns(guard_ns(now_ns));
                     let plan = core.plan(&state, clock);
                     pending = Pending::Plan {
                         at_ns: now_ns + tc_ns,
@@ -406,6 +525,9 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
             let before = events.len();
             let p = detector.observe(track, &truth, &mut events);
             observe_stats(&mut stats, &truth, p.lateral_error_m, c_r_over_l);
+            if first_fault_ns.is_some_and(|f| now_ns >= f) {
+                max_lat_after_fault = nan_max(max_lat_after_fault, p.lateral_error_m.abs());
+            }
             if first_failure.is_none() {
                 if let Some(e) = events[before..].iter().find(|e| {
                     matches!(
@@ -520,6 +642,19 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     let laps = detector.laps();
     let success =
         off == 0 && loc == 0 && end == EndReason::Completed && sc.laps.is_none_or(|l| laps >= l);
+    let failed_after_fault = |f_ns: u64| {
+        events.iter().any(|e| {
+            e.time_ns >= f_ns
+                && matches!(
+                    e.kind,
+                    EventKind::OffTrack { .. } | EventKind::LossOfControl { .. }
+                )
+        })
+    };
+    let stopped = end == EndReason::Stopped;
+    let stop_time_s = first_fault_ns
+        .filter(|_| stopped)
+        .map(|f| moving_ns.saturating_sub(f) as f64 * 1e-9);
     let n = stats.samples.max(1) as f64;
     let summary = ModeSummary {
         mode,
@@ -552,6 +687,11 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         end,
         first_failure,
         success,
+        stopped_on_track: first_fault_ns.map(|f| stopped && !failed_after_fault(f)),
+        stop_time_s,
+        max_lateral_error_after_fault_m: first_fault_ns.map(|_| max_lat_after_fault),
+        speed_at_fault_mps: first_fault_ns.and(speed_at_fault),
+        faults,
     };
     Ok(ModeRun {
         summary,

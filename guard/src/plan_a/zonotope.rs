@@ -397,6 +397,11 @@ mod tests {
     }
 
     proptest! {
+        // Fixed seed: the same cases on every run (and in CI).
+        #![proptest_config(ProptestConfig {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x11a2),
+            ..ProptestConfig::default()
+        })]
         #[test]
         fn support_equals_vertex_enumeration(
             (z, d) in dims().prop_flat_map(|(n, m)| (

@@ -151,7 +151,8 @@ impl ModelConfig {
 /// steering_rate_max_radps = 2.0
 /// accel_min_mps2 = -8.0
 /// accel_max_mps2 = 4.0
-/// friction_mu = 1.0              # envelope: v^2 tan(delta) C_r / L <= mu g
+/// friction_mu = 1.0              # envelope: |delta| <= atan(mu g L / (C_r v^2)) + U_lim
+/// understeer_at_limit_rad = 0.0  # U_lim, the vehicle's understeer angle at mu g (guard::envelope)
 /// query_deadline_s = 0.005       # per policy query
 /// cycle_deadline_s = 0.03        # per cycle (all queries)
 /// stale_state_s = 0.1            # a state older than this is stale
@@ -198,6 +199,9 @@ pub struct GuardConfig {
     pub accel_min_mps2: f64,
     pub accel_max_mps2: f64,
     pub friction_mu: f64,
+    /// The understeer angle of a steady turn at the friction limit (`guard::envelope`); 0 is
+    /// Eq. (1)'s kinematic bound.
+    pub understeer_at_limit_rad: f64,
     /// The old name of `minimum_risk.safe_brake_mps2` (still read; giving both is an error).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mrm_decel_mps2: Option<f64>,
@@ -228,6 +232,7 @@ impl Default for GuardConfig {
             accel_min_mps2: -8.0,
             accel_max_mps2: 4.0,
             friction_mu: 1.0,
+            understeer_at_limit_rad: 0.0,
             mrm_decel_mps2: None,
             query_deadline_s: 0.005,
             cycle_deadline_s: 0.03,
@@ -317,6 +322,7 @@ impl GuardConfig {
                 ("accel_min_mps2", self.accel_min_mps2),
                 ("accel_max_mps2", self.accel_max_mps2),
                 ("friction_mu", self.friction_mu),
+                ("understeer_at_limit_rad", self.understeer_at_limit_rad),
                 // The old key when given (so the error names what the file says).
                 (
                     if self.mrm_decel_mps2.is_some() {
@@ -427,6 +433,7 @@ impl GuardConfig {
             friction_mu: self.friction_mu,
             wheelbase_m: self.model.wheelbase_m,
             c_r: self.model.c_r,
+            understeer_at_limit_rad: self.understeer_at_limit_rad,
             safe_brake_mps2: self.safe_brake_mps2(),
         }
     }

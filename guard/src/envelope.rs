@@ -4,8 +4,8 @@
 //! forwarded (it is replaced by a safe value and counted).
 //!
 //! - steering: `|δ| <= δ_max`;
-//! - friction: the kinematic lateral acceleration `v² κ(δ) = v² tan(δ) C_r / L <= μ g`, i.e.
-//!   `|δ| <= atan(μ g L / (C_r v²))` (Eq. 1's curvature);
+//! - friction: no more steering than the car can turn on, in steady state:
+//!   `|δ| <= atan(μ g L / (C_r v²)) + U_lim` (see below);
 //! - steering rate: over any interval shorter than the rate window `W` (the planning slot
 //!   `dt`), the forwarded steering changes by at most `rate_max · W`. A command valid from `t`
 //!   must lie within `rate_max · W` of every steering value in force during `[t - W, t)`. For a
@@ -16,6 +16,39 @@
 //!   not. The times are the commands' valid-from times (their buffer slots). The core gives the
 //!   QP the same range for the first slot ([`Envelope::steering_range_rad`]);
 //! - acceleration: `a_min <= a <= a_max`.
+//!
+//! # The friction bound
+//!
+//! The bound is on what the car will do, not on Eq. (1)'s kinematic curvature. In a steady
+//! turn of the dynamic single-track model at lateral acceleration `a_y` and speed `v`, the
+//! steering is (`plant::vehicle::VehicleParams::steady_state_steering_rad`)
+//!
+//! ```text
+//! δ_ss(v, a_y) ≈ L a_y / v² + U(a_y),     U(a_y) = α_f(a_y) - α_r(a_y),
+//! Pacejka_i(α_i) = a_y / (μ g)            (both axles use the same share of their friction)
+//! ```
+//!
+//! where `U` is the understeer angle: `K_us a_y` for small `a_y` (`K_us` the understeer
+//! gradient, Rajamani eq. 3.15), and at the friction limit `a_y = μ g` the front tyre's peak
+//! slip minus the rear's slip at that load, `U_lim` (for the race car 0.10 rad, against
+//! 0.011 rad from the linear gradient: the tyres flatten towards their peak). Steering beyond
+//! `δ_ss(v, μ g)` asks for more than the tyres give: an understeering car only scrubs its front
+//! tyres (its path does not tighten, it slows and runs wide); a car whose rear saturates first
+//! spins. So the envelope bounds `|δ| <= atan(μ g L / (C_r v²)) + U_lim`, with `μ` the tyres'
+//! friction (`friction_mu`, `μ min(D_f, D_r)` of the vehicle) and `U_lim`
+//! (`understeer_at_limit_rad`) from the vehicle's tyre curves
+//! (`VehicleParams::limit_understeer_angle_rad`). `U_lim = 0` is the kinematic bound
+//! `v² tan(δ) C_r / L <= μ g` of Eq. (1), right for the kinematic car and far too tight for a
+//! car on tyres (at 75 m/s it allows 0.008 rad where the race car needs 0.03 rad to hold
+//! 0.9 μ g). Checked against the plant in `guard/tests/envelope_plant.rs`: over a grid of
+//! speeds and steering angles held to steady state, the bound never clamps a command whose
+//! steady-state lateral acceleration is below the car's peak, and clamps every command beyond
+//! the peak's steering by more than a stated margin.
+//!
+//! A longitudinal force takes its share of the friction circle (`plant::dynamics`): holding
+//! 75 m/s against drag leaves 0.91 of `μ g` for cornering. The peak's steering moves by the
+//! kinematic term only (`L k μ g / v²`, 0.0007 rad at 75 m/s), since the slip angles at the
+//! peak do not change, so the bound ignores it.
 //!
 //! The position bounds win over the rate bound: when the friction limit tightens (the car got
 //! faster) the steering is clamped to it at once.
@@ -47,12 +80,15 @@ pub struct EnvelopeLimits {
     pub wheelbase_m: f64,
     /// `C_r` of Eq. (1).
     pub c_r: f64,
+    /// `U_lim`: the understeer angle of a steady turn at the friction limit, rad (module docs;
+    /// 0 is the kinematic bound).
+    pub understeer_at_limit_rad: f64,
     /// Braking used in place of a non-finite acceleration, m/s² (> 0, applied as negative).
     pub safe_brake_mps2: f64,
 }
 
-/// Standard gravity, m/s².
-pub const GRAVITY_MPS2: f64 = 9.806_65;
+/// Gravity, m/s²: the plant's (one constant for the workspace, beside the vehicle type).
+pub use plant::vehicle::GRAVITY_MPS2;
 
 /// A command before or after the envelope.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -208,7 +244,8 @@ impl Envelope {
         }
     }
 
-    /// Steering bound from friction at `speed_mps`: `atan(μ g L / (C_r v²))`.
+    /// Steering bound from friction at `speed_mps`: `atan(μ g L / (C_r v²)) + U_lim` (module
+    /// docs), never negative.
     pub fn friction_steering_limit_rad(&self, speed_mps: f64) -> f64 {
         let v2 = if speed_mps.is_finite() {
             speed_mps * speed_mps
@@ -219,7 +256,9 @@ impl Envelope {
         if v2 <= 0.0 || l.c_r <= 0.0 {
             return std::f64::consts::FRAC_PI_2;
         }
-        (l.friction_mu * GRAVITY_MPS2 * l.wheelbase_m / (l.c_r * v2)).atan()
+        ((l.friction_mu * GRAVITY_MPS2 * l.wheelbase_m / (l.c_r * v2)).atan()
+            + l.understeer_at_limit_rad)
+            .clamp(0.0, std::f64::consts::FRAC_PI_2)
     }
 
     /// The steering bound in force at `speed_mps`.
@@ -307,6 +346,7 @@ mod tests {
             friction_mu: 1.0,
             wheelbase_m: 3.0,
             c_r: 1.0,
+            understeer_at_limit_rad: 0.0,
             safe_brake_mps2: 4.0,
         }
     }
@@ -346,6 +386,23 @@ mod tests {
         let lat = 75.0f64.powi(2) * v.command.steering_rad.tan() / 3.0;
         assert!(lat <= GRAVITY_MPS2 + 1e-9);
         assert_eq!(e.counters().friction_limited, 1);
+    }
+
+    #[test]
+    fn understeer_at_the_limit_widens_the_friction_bound_by_itself() {
+        let mut l = limits();
+        l.understeer_at_limit_rad = 0.1;
+        let e = Envelope::new(l);
+        let kinematic = Envelope::new(limits());
+        for v in [5.0, 20.0, 40.0, 75.0] {
+            let d = e.friction_steering_limit_rad(v) - kinematic.friction_steering_limit_rad(v);
+            assert!((d - 0.1).abs() < 1e-12, "v={v}: {d}");
+        }
+        // At high speed the bound tends to U_lim, not to 0.
+        assert!((e.friction_steering_limit_rad(1e6) - 0.1).abs() < 1e-9);
+        // A (rear-limited) negative U_lim never makes the bound negative.
+        l.understeer_at_limit_rad = -0.2;
+        assert_eq!(Envelope::new(l).friction_steering_limit_rad(75.0), 0.0);
     }
 
     #[test]

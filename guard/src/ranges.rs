@@ -144,6 +144,7 @@ pub const GUARD: &[Param] = &[
     real("accel_min_mps2", Range::below(-50.0, 0.0)),
     real("accel_max_mps2", Range::above(0.0, 50.0)),
     real("friction_mu", Range::above(0.0, 3.0)),
+    real("understeer_at_limit_rad", Range::closed(-0.5, 0.5)),
     real("mrm_decel_mps2", Range::above(0.0, 50.0)),
     real("minimum_risk.safe_brake_mps2", Range::above(0.0, 50.0)),
     real("minimum_risk.min_brake_mps2", Range::above(0.0, 50.0)),

@@ -227,6 +227,7 @@ fn limits() -> EnvelopeLimits {
         friction_mu: 1.0,
         wheelbase_m: 3.0,
         c_r: 1.0,
+        understeer_at_limit_rad: 0.0,
         safe_brake_mps2: 4.0,
     }
 }

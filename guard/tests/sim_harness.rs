@@ -39,7 +39,15 @@ fn guard_defaults_come_from_the_scenario() {
     assert_eq!(s.guard.accel_min_mps2, -s.vehicle.brake_max_mps2);
     // Set in the file.
     assert_eq!(s.guard.horizon, 20);
-    assert_eq!(s.guard.friction_mu, 3.0);
+    // Derived from the vehicle: the tyres' friction and understeer angle at the limit.
+    assert_eq!(
+        s.guard.friction_mu * plant::vehicle::GRAVITY_MPS2,
+        s.vehicle.max_lateral_accel_mps2()
+    );
+    assert_eq!(
+        s.guard.understeer_at_limit_rad,
+        s.vehicle.limit_understeer_angle_rad()
+    );
     assert_eq!(s.constant_bound_s, 0.2);
     // Each guarded mode gets its own delay spec.
     assert_eq!(s.guard_config(Mode::Influence).unwrap().delay, "influence");

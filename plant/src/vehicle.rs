@@ -9,7 +9,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::kinematic::KinematicParams;
 
-/// Standard gravity, m/s^2.
+/// Gravity, m/s^2: the one value of the workspace (the plant's dynamics, the vehicle's friction
+/// limit and the guard's envelope all use this constant, so `mu g` means the same number on
+/// both sides of the IPC boundary).
 pub const GRAVITY_MPS2: f64 = 9.81;
 
 /// Which equations the simulator integrates.
@@ -63,6 +65,29 @@ impl Pacejka {
                 lo = a;
             } else {
                 hi = b;
+            }
+        }
+        0.5 * (lo + hi)
+    }
+
+    /// The slip angle on the rising branch of the curve at which the normalised force is `f`:
+    /// 0 for `f <= 0`, the peak slip for `f >= D` (bisection; the force rises monotonically
+    /// from 0 to its peak).
+    pub fn slip_for_normalised_force_rad(&self, f: f64) -> f64 {
+        let peak = self.peak_slip_rad();
+        if f.is_nan() || f <= 0.0 {
+            return 0.0;
+        }
+        if f >= self.d {
+            return peak;
+        }
+        let (mut lo, mut hi) = (0.0_f64, peak);
+        for _ in 0..80 {
+            let mid = 0.5 * (lo + hi);
+            if self.normalised_force(mid) < f {
+                lo = mid;
+            } else {
+                hi = mid;
             }
         }
         0.5 * (lo + hi)
@@ -275,6 +300,63 @@ impl VehicleParams {
         self.mu * GRAVITY_MPS2 * self.front_tire.d.min(self.rear_tire.d)
     }
 
+    /// Tyre slip angles `(alpha_f, alpha_r)` of a steady turn at lateral acceleration
+    /// `lateral_accel_mps2` (its magnitude), in the dynamic single-track model of
+    /// [`crate::dynamics`] without longitudinal force.
+    ///
+    /// In a steady turn the yaw moment balances, `l_f F_yf cos(delta) = l_r F_yr`, and the two
+    /// forces carry the car round, `F_yf cos(delta) + F_yr = m a_y`; so
+    /// `F_yf cos(delta) = m a_y l_r / L = F_zf a_y / g` and `F_yr = F_zr a_y / g` (static loads
+    /// `F_zf = m g l_r / L`, `F_zr = m g l_f / L`): both axles use the same share of their
+    /// friction, `Pacejka_i(alpha_i) = a_y / (mu g)` (with `cos(delta) ~ 1`). Above
+    /// [`Self::max_lateral_accel_mps2`] one axle is at its peak and the turn has no steady
+    /// state: the slip angles at the limit are returned. The kinematic model has no tyres: 0.
+    pub fn steady_state_slip_angles_rad(&self, lateral_accel_mps2: f64) -> (f64, f64) {
+        if self.model == ModelKind::Kinematic {
+            return (0.0, 0.0);
+        }
+        let a = lateral_accel_mps2.abs().min(self.max_lateral_accel_mps2());
+        let share = a / (self.mu * GRAVITY_MPS2);
+        (
+            self.front_tire.slip_for_normalised_force_rad(share),
+            self.rear_tire.slip_for_normalised_force_rad(share),
+        )
+    }
+
+    /// Understeer angle `U(a_y) = alpha_f - alpha_r` of a steady turn at `lateral_accel_mps2`
+    /// (magnitude): how much more steering than the kinematic angle the turn needs. Its slope at
+    /// 0 is the understeer gradient `K_us = (1 / (mu g)) (1 / (B C D)_f - 1 / (B C D)_r)`
+    /// (Rajamani eq. 3.15 with the cornering stiffnesses `mu F_zi (B C D)_i`); near the
+    /// friction limit it grows faster than `K_us a_y`, because the front tyre's force flattens
+    /// towards its peak. Positive for an understeering car.
+    pub fn understeer_angle_rad(&self, lateral_accel_mps2: f64) -> f64 {
+        let (af, ar) = self.steady_state_slip_angles_rad(lateral_accel_mps2);
+        af - ar
+    }
+
+    /// The understeer angle at the friction limit, `U(mu g min(D_f, D_r))`: for an
+    /// understeering car the front tyre at its peak slip. The steering that turns the car
+    /// hardest in steady state at speed `v` is about `L mu g min(D) / v^2 + U_lim`; more only
+    /// scrubs the front tyres (or, for a car whose rear saturates first, spins it).
+    pub fn limit_understeer_angle_rad(&self) -> f64 {
+        self.understeer_angle_rad(self.max_lateral_accel_mps2())
+    }
+
+    /// Road-wheel steering of a steady turn at `lateral_accel_mps2` (magnitude) and forward
+    /// speed `speed_mps`: `delta = alpha_f + atan(L a_y / v^2 - tan(alpha_r))` (from
+    /// `alpha_f = delta - atan((v_y + l_f r) / v)`, `alpha_r = -atan((v_y - l_r r) / v)` and
+    /// `r = a_y / v`); about `L a_y / v^2 + U(a_y)`. The kinematic model (no tyres, no
+    /// friction limit): Eq. (1)'s `atan(L a_y / (C_r v^2))`.
+    pub fn steady_state_steering_rad(&self, speed_mps: f64, lateral_accel_mps2: f64) -> f64 {
+        let v2 = (speed_mps * speed_mps).max(1e-9);
+        if self.model == ModelKind::Kinematic {
+            return (self.wheelbase_m() * lateral_accel_mps2.abs() / (self.c_r * v2)).atan();
+        }
+        let a = lateral_accel_mps2.abs().min(self.max_lateral_accel_mps2());
+        let (af, ar) = self.steady_state_slip_angles_rad(a);
+        af + (self.wheelbase_m() * a / v2 - ar.tan()).atan()
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), VehicleError> {
         let positive = [
@@ -386,6 +468,57 @@ mod tests {
             t.normalised_force(a)
         );
         assert!(a > 0.05 && a < 0.5, "{a}");
+    }
+
+    #[test]
+    fn slip_for_force_inverts_the_rising_branch() {
+        for t in [
+            VehicleParams::race_car().front_tire,
+            VehicleParams::prius().rear_tire,
+        ] {
+            for f in [0.05, 0.3, 0.7, 0.95, 0.999] {
+                let f = f * t.d;
+                let a = t.slip_for_normalised_force_rad(f);
+                assert!((t.normalised_force(a) - f).abs() < 1e-9, "{f}: {a}");
+                assert!(a < t.peak_slip_rad());
+            }
+            assert_eq!(t.slip_for_normalised_force_rad(0.0), 0.0);
+            assert_eq!(t.slip_for_normalised_force_rad(2.0), t.peak_slip_rad());
+        }
+    }
+
+    #[test]
+    fn understeer_angle_has_the_linear_gradient_and_the_front_peak_at_the_limit() {
+        for p in [VehicleParams::prius(), VehicleParams::race_car()] {
+            let mu_g = p.mu * GRAVITY_MPS2;
+            let k_us = (1.0 / p.front_tire.normalised_cornering_stiffness_per_rad()
+                - 1.0 / p.rear_tire.normalised_cornering_stiffness_per_rad())
+                / mu_g;
+            // The same gradient as m / L (l_r / C_f - l_f / C_r) with C_i = mu F_zi (B C D)_i.
+            let (fz_f, fz_r) = p.static_axle_loads_n();
+            let c_f = p.mu * fz_f * p.front_tire.normalised_cornering_stiffness_per_rad();
+            let c_r = p.mu * fz_r * p.rear_tire.normalised_cornering_stiffness_per_rad();
+            let k_rajamani = p.mass_kg / p.wheelbase_m() * (p.lr_m / c_f - p.lf_m / c_r);
+            assert!((k_us - k_rajamani).abs() < 1e-12 * k_us.abs().max(1.0));
+            let a = 1e-3 * mu_g;
+            let slope = p.understeer_angle_rad(a) / a;
+            assert!((slope - k_us).abs() < 1e-3 * k_us, "{slope} vs {k_us}");
+            // At the limit the front (lower D) is at its peak, and the angle is well above
+            // the linear extrapolation.
+            let lim = p.max_lateral_accel_mps2();
+            let (af, ar) = p.steady_state_slip_angles_rad(lim);
+            assert!((af - p.front_tire.peak_slip_rad()).abs() < 1e-9);
+            assert!(ar < p.rear_tire.peak_slip_rad());
+            assert!(p.limit_understeer_angle_rad() > 3.0 * k_us * lim);
+            // Steering: kinematic plus understeer, about.
+            let d = p.steady_state_steering_rad(40.0, 0.5 * lim);
+            let approx = p.wheelbase_m() * 0.5 * lim / 1600.0 + p.understeer_angle_rad(0.5 * lim);
+            assert!((d - approx).abs() < 1e-3, "{d} vs {approx}");
+        }
+        let k = VehicleParams::kinematic();
+        assert_eq!(k.limit_understeer_angle_rad(), 0.0);
+        let d = k.steady_state_steering_rad(20.0, 4.0);
+        assert!((20.0f64.powi(2) * d.tan() / k.wheelbase_m() - 4.0).abs() < 1e-12);
     }
 
     #[test]

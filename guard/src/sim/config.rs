@@ -16,6 +16,7 @@
 //! | `friction_mu` | the vehicle's `mu * min(D_front, D_rear)` (its tyres' friction limit) |
 //! | `minimum_risk.friction_mu` | the vehicle's `mu * min(D_front, D_rear)` (the braking's friction circle) |
 //! | `minimum_risk.safe_brake_mps2` | `friction_margin * friction_mu * g`, at most the vehicle's braking |
+//! | `understeer_at_limit_rad` | the vehicle's understeer angle at the friction limit (`VehicleParams::limit_understeer_angle_rad`; 0 for the kinematic model) |
 //! | `delay` | set per mode (see [`Mode`]); giving it here is an error (it would be ignored): set `[guard.sim] influence`, `calibrated` or `constant_bound_s` |
 //!
 //! Anything else keeps `GuardConfig`'s defaults. Setting a field overrides the derivation, e.g.
@@ -404,6 +405,7 @@ pub fn guard_config(
         accel_min_mps2: -vehicle.brake_max_mps2,
         accel_max_mps2: vehicle.accel_max_mps2,
         friction_mu: vehicle.max_lateral_accel_mps2() / GRAVITY_MPS2,
+        understeer_at_limit_rad: vehicle.limit_understeer_angle_rad(),
         ..GuardConfig::default()
     };
     cfg.model.wheelbase_m = vehicle.wheelbase_m();

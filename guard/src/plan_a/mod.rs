@@ -7,6 +7,7 @@
 //! - [`linear_model`]: Eq. (1) with the steering-lag state, linearised; heading as a rotation.
 //! - [`tube`]: `W` from measured residuals, the tube table over speed and steering, and the
 //!   tightening `X ⊖ Z`, `U ⊖ K Z`.
+//! - [`mpc`]: the nominal MPC of Eq. (2) as a clarabel QP over the LTV model, tightened.
 //! - [`polygon`]: convex polygons (hull, Minkowski sum, clipping, separating axes).
 //! - [`mvie`]: the maximum-volume inscribed ellipse of a 2D polygon as an SOCP (clarabel).
 //! - [`iris`]: IRIS free-space regions (Deits and Tedrake 2015) with inflated obstacles.
@@ -18,6 +19,7 @@ pub mod invariant_set;
 pub mod iris;
 pub mod linear_model;
 pub mod lqr;
+pub mod mpc;
 pub mod mvie;
 pub mod polygon;
 pub mod tube;

@@ -133,7 +133,18 @@ const BUILTIN_NAMES: &[&str] = &[
     "handling_track",
     "berlin_2018",
     "modena_2019",
+    SPEEDWAY_OVAL,
 ];
+
+/// The generated builtin: a speedway-like oval ([`Track::oval`] with [`SPEEDWAY_OVAL_SPEC`]),
+/// where the race car's 75 m/s is 0.9 of its friction limit in the turns (the paper's
+/// Experiment C at its speed). No data file: the generator is the provenance.
+pub const SPEEDWAY_OVAL: &str = "speedway_oval";
+
+/// `(straight_m, turn_radius_m, half_width_m, spacing_m)` of [`SPEEDWAY_OVAL`]: two 900 m
+/// straights, 400 m-radius turns (75 m/s there is 14.1 m/s^2, 0.9 of `mu g` = 15.7 m/s^2),
+/// 6 m half-widths, a point every 2 m (4313 m a lap).
+pub const SPEEDWAY_OVAL_SPEC: (f64, f64, f64, f64) = (900.0, 400.0, 6.0, 2.0);
 
 #[derive(Clone, Copy)]
 enum Origin {
@@ -217,8 +228,13 @@ impl Track {
         })
     }
 
-    /// One of the tracks bundled in `plant/tracks/` (see [`Track::builtin_names`]).
+    /// One of the tracks bundled in `plant/tracks/`, or the generated [`SPEEDWAY_OVAL`] (see
+    /// [`Track::builtin_names`]).
     pub fn builtin(name: &str) -> Result<Track, TrackError> {
+        if name == SPEEDWAY_OVAL {
+            let (straight, radius, half_width, spacing) = SPEEDWAY_OVAL_SPEC;
+            return Self::oval(straight, radius, half_width, spacing);
+        }
         let text = BUILTINS
             .iter()
             .find(|(n, _)| *n == name)
@@ -262,6 +278,59 @@ impl Track {
                 }
             })
             .collect();
+        Self::from_points(&points)
+    }
+
+    /// A closed oval: two straights of `straight_m` joined by half circles of `turn_radius_m`
+    /// (no transition spiral: the curvature steps from 0 to `1 / R`, as on the issue's
+    /// speedway), `half_width_m` either side, points about `spacing_m` apart along the centre
+    /// line. Counter-clockwise, starting at the beginning of the bottom straight at
+    /// `(0, -R)` heading `+x`. Errors name the bad argument as point 0.
+    pub fn oval(
+        straight_m: f64,
+        turn_radius_m: f64,
+        half_width_m: f64,
+        spacing_m: f64,
+    ) -> Result<Track, TrackError> {
+        for (name, v) in [
+            ("straight_m", straight_m),
+            ("turn_radius_m", turn_radius_m),
+            ("half_width_m", half_width_m),
+            ("spacing_m", spacing_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Origin::Point(0)
+                    .error(format!("oval: {name} = {v} must be a finite number > 0")));
+            }
+        }
+        let r = turn_radius_m;
+        let n_straight = (straight_m / spacing_m).ceil().max(1.0) as usize;
+        let n_turn = (PI * r / spacing_m).ceil().max(3.0) as usize;
+        let mut points = Vec::with_capacity(2 * (n_straight + n_turn));
+        let mut push = |x_m: f64, y_m: f64| {
+            points.push(TrackPoint {
+                x_m,
+                y_m,
+                w_right_m: half_width_m,
+                w_left_m: half_width_m,
+            })
+        };
+        // Bottom straight (heading +x), right turn centre (straight, 0), top straight (heading
+        // -x), left turn centre (0, 0).
+        for i in 0..n_straight {
+            push(straight_m * i as f64 / n_straight as f64, -r);
+        }
+        for i in 0..n_turn {
+            let a = -PI / 2.0 + PI * i as f64 / n_turn as f64;
+            push(straight_m + r * a.cos(), r * a.sin());
+        }
+        for i in 0..n_straight {
+            push(straight_m * (1.0 - i as f64 / n_straight as f64), r);
+        }
+        for i in 0..n_turn {
+            let a = PI / 2.0 + PI * i as f64 / n_turn as f64;
+            push(r * a.cos(), r * a.sin());
+        }
         Self::from_points(&points)
     }
 
@@ -851,5 +920,24 @@ mod tests {
                 .fold(f64::INFINITY, f64::min);
             assert_eq!(g.dist2, brute, "at ({x}, {y})");
         }
+    }
+
+    #[test]
+    fn the_speedway_oval_has_its_straights_and_turns() {
+        let t = Track::builtin(SPEEDWAY_OVAL).unwrap();
+        let (straight, r, w, _) = SPEEDWAY_OVAL_SPEC;
+        let expected = 2.0 * straight + 2.0 * PI * r;
+        // The polyline chords cut the arcs by a hair (2 m chords on a 400 m radius).
+        assert!((t.length_m() - expected).abs() < 0.01, "{}", t.length_m());
+        assert!((t.total_turn_rad() - 2.0 * PI).abs() < 1e-9);
+        // Mid-straight: no curvature; mid-turn: 1 / R; 6 m either side everywhere.
+        assert!(t.curvature_at(straight / 2.0).abs() < 1e-9);
+        let mid_turn = straight + PI * r / 2.0;
+        assert!((t.curvature_at(mid_turn) - 1.0 / r).abs() < 1e-6 / r);
+        assert_eq!(t.half_widths_at(mid_turn), (w, w));
+        let (x, y, yaw) = t.point_at(0.0);
+        assert!(x.abs() < 1e-9 && (y + r).abs() < 1e-9 && yaw.abs() < 1e-9);
+        assert!(Track::oval(900.0, f64::NAN, 6.0, 2.0).is_err());
+        assert!(Track::oval(900.0, 400.0, 0.0, 2.0).is_err());
     }
 }

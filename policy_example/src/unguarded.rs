@@ -36,6 +36,10 @@ pub struct PolicyTable {
     /// vehicle with other tyres can be driven by the same net at its own friction limit.
     #[serde(default)]
     pub lateral_accel_limit_mps2: Option<f64>,
+    /// The paper's Experiment C speed loop: `target_speed_mps` everywhere, no cornering
+    /// profile (conflicts with `lateral_accel_limit_mps2`).
+    #[serde(default)]
+    pub constant_speed: bool,
 }
 
 fn default_weights() -> String {
@@ -52,6 +56,7 @@ impl Default for PolicyTable {
             weights: default_weights(),
             control_period_s: default_period(),
             lateral_accel_limit_mps2: None,
+            constant_speed: false,
         }
     }
 }
@@ -69,6 +74,12 @@ impl PolicyTable {
                     }
                 })?,
             };
+        if t.constant_speed && t.lateral_accel_limit_mps2.is_some() {
+            return Err(UnguardedError::Policy {
+                field: "policy.lateral_accel_limit_mps2".into(),
+                message: "a cornering limit conflicts with constant_speed = true".into(),
+            });
+        }
         if !(t.control_period_s.is_finite() && t.control_period_s > 0.0) {
             return Err(UnguardedError::Policy {
                 field: "policy.control_period_s".into(),
@@ -97,6 +108,9 @@ pub fn policy_for(sc: &Scenario, table: &PolicyTable) -> Result<DrivingPolicy, U
     cfg.target_speed_mps = sc.target_speed_mps;
     if let Some(a) = table.lateral_accel_limit_mps2 {
         cfg.lateral_accel_limit_mps2 = Some(a);
+    }
+    if table.constant_speed {
+        cfg.lateral_accel_limit_mps2 = None;
     }
     DrivingPolicy::try_new(file.mlp, track, cfg).map_err(|e| UnguardedError::Policy {
         field: "target_speed_mps".into(),

@@ -14,9 +14,10 @@ pub struct Args {
     /// Scenario file (TOML: the plant's format plus `[policy]` and `[guard]` tables).
     #[arg(long)]
     pub scenario: PathBuf,
-    /// Comma-separated modes: ideal, unguarded, constant, influence, calibrated, no_shift.
-    #[arg(long, default_value = "ideal,unguarded,constant,influence,calibrated")]
-    pub modes: String,
+    /// Comma-separated modes: ideal, unguarded, constant, influence, calibrated, no_shift
+    /// [default: the scenario's `[guard.sim] modes`, else ideal,unguarded,constant,influence,calibrated]
+    #[arg(long)]
+    pub modes: Option<String>,
     /// Override the scenario's seed.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -40,7 +41,11 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let modes = Mode::parse_list(&args.modes).context("--modes")?;
+    let modes = args
+        .modes
+        .as_deref()
+        .map(|m| Mode::parse_list(m).context("--modes"))
+        .transpose()?;
     let mut scenario = plant::scenario::Scenario::load(&args.scenario)
         .with_context(|| format!("loading scenario {}", args.scenario.display()))?;
     if let Some(seed) = args.seed {
@@ -59,6 +64,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         traces: !args.no_files,
         csv: !args.no_files,
     };
+    let modes = modes
+        .or_else(|| setup.settings.modes.clone())
+        .unwrap_or_else(|| Mode::DEFAULT.to_vec());
     let (mut rep, runs) = run_modes(&setup, &modes, keep)?;
     if !args.no_files {
         let mut files = report::write_csv(&args.out, &rep, &runs)?;

@@ -159,6 +159,9 @@ pub struct SimSettings {
     /// A run ends (as a crash) when the car is this far beyond a track bound, m. Closer, it may
     /// come back; each excursion counts as one off-track event.
     pub runoff_m: f64,
+    /// The modes `guard sim` runs when `--modes` is not given (default: [`Mode::DEFAULT`]),
+    /// e.g. `modes = ["ideal", "unguarded", "constant", "influence", "no_shift"]`.
+    pub modes: Option<Vec<Mode>>,
 }
 
 impl Default for SimSettings {
@@ -173,6 +176,7 @@ impl Default for SimSettings {
             ideal_k_delta_per_s: 1000.0,
             ideal_steering_rate_max_radps: 100.0,
             runoff_m: 10.0,
+            modes: None,
         }
     }
 }

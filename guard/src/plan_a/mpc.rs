@@ -575,4 +575,87 @@ mod tests {
             Err(MpcError::EmptyBound { .. })
         ));
     }
+
+    #[test]
+    fn true_state_of_the_linearised_plant_stays_in_the_tube_around_the_nominal() {
+        // Eq. (2)'s claim in closed loop: the MPC plans the nominal x̄ (one Jacobian, the
+        // node's), the plant is the same affine model plus w ∈ W, and u = ū + K(x - x̄) is
+        // applied. Then e = x - x̄ follows e⁺ = A_K e + w, so x ∈ x̄ ⊕ Z at every tick.
+        use crate::plan_a::invariant_set::MinimalRpi;
+        use crate::plan_a::lqr::solve_dare;
+        use rand::{Rng, SeedableRng};
+        use rand_chacha::ChaCha8Rng;
+        let p = MpcParams::default();
+        let kin = KinematicParams::default();
+        let x0 = DVector::from_vec(vec![0.0, 0.0, 0.0, 5.0, 0.0]);
+        let u_lin = DVector::from_vec(vec![0.0, 0.0]);
+        let (a, b) = jacobians(&kin, &x0, &u_lin, p.dt_s);
+        let lqr = solve_dare(
+            &a,
+            &b,
+            &DMatrix::identity(NX, NX),
+            &(DMatrix::identity(NU, NU) * 0.1),
+        )
+        .unwrap();
+        let w = crate::plan_a::zonotope::Zonotope::from_box(
+            &[0.0; NX],
+            &[0.08, 0.08, 0.005, 0.03, 1e-4],
+        )
+        .unwrap();
+        let rpi = MinimalRpi::compute(&lqr.a_k, &w, 1e-2, p.horizon, 2000).unwrap();
+        let reference: Vec<_> = (0..=p.horizon)
+            .map(|k| DVector::from_vec(vec![0.5 * k as f64, 0.5, 0.0, 5.0, 0.0]))
+            .collect();
+        let tightening = Tightening::default();
+        let sol = solve(
+            &p,
+            &kin,
+            &MpcInput {
+                x0: &x0,
+                reference: &reference,
+                guess: None,
+                planes: &[],
+                tightening: &tightening,
+                linearisation: Linearisation::CurrentState,
+            },
+        )
+        .unwrap();
+        // The guess the QP linearised about (x0 propagated with the steering held).
+        let mut gx = vec![x0.clone()];
+        for k in 0..p.horizon {
+            let next = step(&kin, &gx[k], &u_lin, p.dt_s);
+            gx.push(next);
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let mut worst_gauge: f64 = 0.0;
+        for run in 0..8 {
+            let mut x = x0.clone();
+            for k in 0..p.horizon {
+                let u = &sol.inputs[k] + &lqr.k * (&x - &sol.states[k]);
+                // Vertex disturbances on even runs (worst case), uniform on odd runs.
+                let xi = DVector::from_fn(NX, |_, _| {
+                    if run % 2 == 0 {
+                        if rng.random_bool(0.5) {
+                            1.0
+                        } else {
+                            -1.0
+                        }
+                    } else {
+                        rng.random_range(-1.0..1.0)
+                    }
+                });
+                let wk = w.center() + w.generators() * xi;
+                x = step(&kin, &gx[k], &u_lin, p.dt_s)
+                    + &a * (&x - &gx[k])
+                    + &b * (&u - &u_lin)
+                    + wk;
+                let e = &x - &sol.states[k + 1];
+                let (inside, gauge) = rpi.set.contains(&e, 1e-7).unwrap();
+                worst_gauge = worst_gauge.max(gauge);
+                assert!(inside, "run {run} tick {k}: x left x̄ ⊕ Z (gauge {gauge})");
+            }
+        }
+        // The disturbances used a real share of the tube (the check is not vacuous).
+        assert!(worst_gauge > 0.3, "largest gauge {worst_gauge}");
+    }
 }

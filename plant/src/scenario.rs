@@ -55,7 +55,7 @@ fn invalid(field: impl Into<String>, reason: impl Into<String>) -> ScenarioError
     }
 }
 
-/// `[track]`: exactly one of `builtin` and `path`.
+/// `[track]`: exactly one of `builtin`, `path` and `oval`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrackSpec {
@@ -65,7 +65,23 @@ pub struct TrackSpec {
     /// A track file; relative paths are relative to the scenario file.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path: Option<PathBuf>,
+    /// A generated oval ([`Track::oval`], a point every 2 m), e.g. for a sweep over the turn
+    /// radius: `oval = { straight_m = 900.0, turn_radius_m = 400.0, half_width_m = 6.0 }`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oval: Option<OvalSpec>,
 }
+
+/// `[track] oval`: two straights joined by half circles ([`Track::oval`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OvalSpec {
+    pub straight_m: f64,
+    pub turn_radius_m: f64,
+    pub half_width_m: f64,
+}
+
+/// Point spacing of a scenario's generated oval, m.
+pub const OVAL_SPACING_M: f64 = 2.0;
 
 /// `[vehicle.front_tire]` / `[vehicle.rear_tire]` overrides.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -324,8 +340,17 @@ impl Scenario {
     /// Range and consistency checks (the file system is only touched by [`Scenario::track`]
     /// and the delay sampler).
     pub fn validate(&self) -> Result<(), ScenarioError> {
-        match (&self.track.builtin, &self.track.path) {
-            (Some(name), None) => {
+        match (&self.track.builtin, &self.track.path, &self.track.oval) {
+            (None, None, Some(o)) => {
+                Track::oval(
+                    o.straight_m,
+                    o.turn_radius_m,
+                    o.half_width_m,
+                    OVAL_SPACING_M,
+                )
+                .map_err(|e| invalid("track.oval", e.to_string()))?;
+            }
+            (Some(name), None, None) => {
                 if !Track::builtin_names().contains(&name.as_str()) {
                     return Err(invalid(
                         "track.builtin",
@@ -336,8 +361,13 @@ impl Scenario {
                     ));
                 }
             }
-            (None, Some(_)) => {}
-            _ => return Err(invalid("track", "give exactly one of `builtin` or `path`")),
+            (None, Some(_), None) => {}
+            _ => {
+                return Err(invalid(
+                    "track",
+                    "give exactly one of `builtin`, `path` or `oval`",
+                ))
+            }
         }
         let vehicle = self.vehicle.params()?;
         if !(self.t_a_s.is_finite() && (0.0..=MAX_T_A_S).contains(&self.t_a_s)) {
@@ -450,13 +480,24 @@ impl Scenario {
 
     /// Loads the track.
     pub fn load_track(&self) -> Result<Track, ScenarioError> {
-        Ok(match (&self.track.builtin, &self.track.path) {
-            (Some(name), _) => Track::builtin(name)?,
-            (None, Some(path)) => Track::load(&self.resolve_path(path))?,
-            (None, None) => {
-                return Err(invalid("track", "give exactly one of `builtin` or `path`"))
-            }
-        })
+        Ok(
+            match (&self.track.builtin, &self.track.path, &self.track.oval) {
+                (Some(name), _, _) => Track::builtin(name)?,
+                (None, Some(path), _) => Track::load(&self.resolve_path(path))?,
+                (None, None, Some(o)) => Track::oval(
+                    o.straight_m,
+                    o.turn_radius_m,
+                    o.half_width_m,
+                    OVAL_SPACING_M,
+                )?,
+                (None, None, None) => {
+                    return Err(invalid(
+                        "track",
+                        "give exactly one of `builtin`, `path` or `oval`",
+                    ))
+                }
+            },
+        )
     }
 
     pub fn vehicle_params(&self) -> Result<VehicleParams, ScenarioError> {

@@ -17,6 +17,7 @@ pub mod config;
 pub mod core;
 pub mod envelope;
 pub mod estimators;
+pub mod identify;
 pub mod influence;
 pub mod live;
 pub mod minimum_risk;

@@ -7,6 +7,7 @@ pub mod compute_delay;
 pub mod dynamics;
 pub mod events;
 pub mod kinematic;
+pub mod manoeuvre;
 pub mod record;
 pub mod scenario;
 pub mod sim;

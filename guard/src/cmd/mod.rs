@@ -7,6 +7,7 @@
 pub mod ctl;
 pub mod demo;
 pub mod estimate;
+pub mod identify;
 pub mod ipc_layout;
 pub mod replay;
 pub mod run;
@@ -52,6 +53,9 @@ pub enum Command {
     Synth(synth::Args),
     /// Simulate a scenario in-process per mode (ideal, unguarded, guard variants): table, CSV, plots.
     Sim(sim::Args),
+    /// Fit t_a, K_delta, the steering limits and the yaw gain over speed to a drive log;
+    /// print the guard's config fragment.
+    Identify(identify::Args),
     /// Robustness sweep over a grid of scenario variations: success rate per mode and group.
     Sweep(sweep::Args),
 }
@@ -68,6 +72,7 @@ impl Command {
             Command::Synth(a) => synth::run(a),
             Command::Sim(a) => sim::run(a),
             Command::Sweep(a) => sweep::run(a),
+            Command::Identify(a) => identify::run(a),
         }
     }
 }

@@ -288,7 +288,11 @@ mod tests {
 
     #[test]
     fn golden_finds_a_parabola_minimum() {
+        // The minimum's location is found to about sqrt(machine epsilon): f is flat below.
         let (x, fx) = golden(-3.0, 5.0, 60, |x| (x - 1.25) * (x - 1.25) + 2.0);
-        assert!((x - 1.25).abs() < 1e-8 && (fx - 2.0).abs() < 1e-12);
+        assert!(
+            (x - 1.25).abs() < 1e-7 && (fx - 2.0).abs() < 1e-12,
+            "{x} {fx}"
+        );
     }
 }

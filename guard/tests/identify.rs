@@ -291,3 +291,47 @@ fn the_fragment_is_read_by_the_guards_config_loader_with_the_fitted_values() {
     // Everything else keeps the guard's defaults.
     assert_eq!(cfg.guard.dt_s, guard::core::GuardConfig::default().dt_s);
 }
+
+/// How much data is enough (docs/identify.md, "Excitation"): the manoeuvre with 1 to 8 steps
+/// per speed on seeded random vehicles. Prints, per length, how many of the runs identified
+/// t_a and K_delta (the rest refused), and the worst errors of those that did. Run with
+/// `cargo test --release -p guard --test identify how_much_data -- --ignored --nocapture`.
+#[test]
+#[ignore = "a measurement (about a minute in release), not a check"]
+fn how_much_data_is_enough() {
+    let seeds = 8u64;
+    println!("| steps per speed | log length (s) | identified | worst t_a error (ms) | worst K_delta error (%) |");
+    println!("| ---: | ---: | ---: | ---: | ---: |");
+    for steps in [1usize, 2, 4, 8] {
+        let (mut ok, mut w_ta, mut w_k, mut len) = (0, 0.0f64, 0.0f64, 0.0);
+        for seed in 0..seeds {
+            let mut rng = ChaCha8Rng::seed_from_u64(5000 + seed);
+            let mut v = VehicleParams::prius();
+            v.k_delta_per_s = rng.random_range(10.0..60.0);
+            v.steering_rate_max_radps = rng.random_range(1.0..4.0);
+            let t_a = rng.random_range(0.0..0.08);
+            let m = Manoeuvre {
+                lock_speed_mps: 0.0,
+                speeds_mps: vec![8.0, 14.0],
+                steps_per_speed: steps,
+                quantisation_rad: 0.001,
+                seed,
+                ..Manoeuvre::default()
+            };
+            len = manoeuvre::duration_s(&m);
+            let id = identify(&log_of(v, t_a, seed, &m), &IdentifyOptions::default());
+            if let Ok(f) = &id.steering {
+                if let (Some(a), Some(k)) = (f.t_a_s.fitted(), f.k_delta_per_s.fitted()) {
+                    ok += 1;
+                    w_ta = w_ta.max((a.value - t_a).abs());
+                    w_k = w_k.max((k.value / v.k_delta_per_s - 1.0).abs());
+                }
+            }
+        }
+        println!(
+            "| {steps} | {len:.0} | {ok} / {seeds} | {:.1} | {:.1} |",
+            1e3 * w_ta,
+            100.0 * w_k
+        );
+    }
+}

@@ -22,6 +22,7 @@ pub mod influence;
 pub mod live;
 pub mod minimum_risk;
 pub mod mlp_policy;
+pub mod model_monitor;
 pub mod plan_a;
 pub mod plan_buffer;
 pub mod policy;

@@ -37,22 +37,8 @@ struct Args {
 
     /// Domain: the namespace of this run's services (delayguard/<domain>/...). The guard and
     /// the tools must use the same one. 1-48 characters from [A-Za-z0-9_-].
-    #[arg(long, value_name = "NAME", required_unless_present = "manoeuvre")]
-    domain: Option<String>,
-
-    /// Instead of running live: drive the scenario's vehicle (its t_a, sensor noise and seed)
-    /// through the identification manoeuvre offline and write its log, the plain CSV that
-    /// `guard identify --log` reads, to --ident-log (docs/identify.md, "Excitation").
-    #[arg(long, value_name = "ident", requires = "ident_log")]
-    manoeuvre: Option<ManoeuvreName>,
-
-    /// Where --manoeuvre writes its log.
-    #[arg(long, value_name = "FILE")]
-    ident_log: Option<PathBuf>,
-
-    /// Seed of the manoeuvre's step sizes and hold times (--manoeuvre).
-    #[arg(long, value_name = "N", default_value_t = 1)]
-    manoeuvre_seed: u64,
+    #[arg(long, value_name = "NAME")]
+    domain: String,
 
     /// State publish rate, Hz. States are stamped on the grid k / rate of plant time.
     #[arg(long, value_name = "HZ", default_value_t = 100.0)]
@@ -79,37 +65,6 @@ struct Args {
     /// core stays busy).
     #[arg(long, value_name = "busy|event", default_value_t = Wake::Event)]
     wake: Wake,
-}
-
-/// The manoeuvres `--manoeuvre` knows.
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum ManoeuvreName {
-    /// `plant::manoeuvre::Manoeuvre::default()`: full-lock steps at 2 m/s, then steering
-    /// steps at 8, 12 and 16 m/s.
-    Ident,
-}
-
-/// `--manoeuvre`: the offline identification run.
-fn run_manoeuvre(args: &Args, out: &Path) -> Result<()> {
-    let scenario = Scenario::load(&args.scenario)
-        .with_context(|| format!("loading scenario {}", args.scenario.display()))?;
-    let vehicle = scenario.vehicle_params()?;
-    let m = plant::manoeuvre::Manoeuvre {
-        rate_hz: args.rate_hz,
-        seed: args.manoeuvre_seed,
-        ..plant::manoeuvre::Manoeuvre::default()
-    };
-    let log = plant::manoeuvre::run(vehicle, scenario.plant_config(), &m)?;
-    std::fs::write(out, plant::manoeuvre::to_csv(&log))
-        .with_context(|| format!("writing {}", out.display()))?;
-    eprintln!(
-        "plant: identification manoeuvre, {} samples over {:.1} s at {} Hz, written to {}",
-        log.len(),
-        plant::manoeuvre::duration_s(&m),
-        m.rate_hz,
-        out.display()
-    );
-    Ok(())
 }
 
 /// What the live process adds to the run summary.
@@ -218,9 +173,6 @@ fn to_message(m: &PlantState, seq: u64, flags: u32) -> VehicleState {
 
 fn run(args: &Args) -> Result<()> {
     validate(args)?;
-    if let (Some(ManoeuvreName::Ident), Some(out)) = (args.manoeuvre, &args.ident_log) {
-        return run_manoeuvre(args, out);
-    }
     let mut scenario = Scenario::load(&args.scenario)
         .with_context(|| format!("loading scenario {}", args.scenario.display()))?;
     if let Some(d) = args.duration_s {
@@ -232,7 +184,7 @@ fn run(args: &Args) -> Result<()> {
     let mut plant = scenario
         .build_plant(&track)
         .with_context(|| format!("building the plant of {}", args.scenario.display()))?;
-    let domain = Domain::new(args.domain.as_deref().unwrap_or_default()).context("--domain")?;
+    let domain = Domain::new(&args.domain).context("--domain")?;
 
     let stop = Arc::new(AtomicBool::new(false));
     {

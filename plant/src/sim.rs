@@ -359,6 +359,18 @@ impl Plant {
         Ok(())
     }
 
+    /// Changes the steering lag `K_delta` from now on (a vehicle drifting from its model, for
+    /// tests of the guard's mismatch alarm). The state so far is kept.
+    pub fn set_k_delta_per_s(&mut self, k_delta_per_s: f64) -> Result<(), SimError> {
+        let mut v = self.vehicle;
+        v.k_delta_per_s = k_delta_per_s;
+        v.validate()?;
+        self.commit_now();
+        self.vehicle = v;
+        self.limits = ActuatorLimits::of(&v);
+        Ok(())
+    }
+
     /// The plant's own safe stop: full braking, steering command held at its current value,
     /// commands in flight dropped. Takes effect now, bypassing `t_a` (it is the actuator's own
     /// reaction, not a received command).

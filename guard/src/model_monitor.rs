@@ -252,8 +252,10 @@ impl ModelMonitor {
             k_delta_estimate_per_s: f64::NAN,
             ..MonitorStatus::default()
         };
-        if !self.cfg.enabled
-            || !(steering_rad.is_finite() && speed_mps.is_finite() && yaw_rate_radps.is_finite())
+        if !(self.cfg.enabled
+            && steering_rad.is_finite()
+            && speed_mps.is_finite()
+            && yaw_rate_radps.is_finite())
         {
             return st;
         }
@@ -322,8 +324,15 @@ impl ModelMonitor {
         }
         let over_steer = st.steering_ratio > self.cfg.steering_threshold;
         let over_yaw = st.yaw_ratio > self.cfg.yaw_threshold;
-        let under = !(st.steering_ratio > self.cfg.clear_fraction * self.cfg.steering_threshold)
-            && !(st.yaw_ratio > self.cfg.clear_fraction * self.cfg.yaw_threshold);
+        // A ratio not judged (NaN) counts as quiet.
+        let quiet = |r: f64, limit: f64| r.is_nan() || r <= limit;
+        let under = quiet(
+            st.steering_ratio,
+            self.cfg.clear_fraction * self.cfg.steering_threshold,
+        ) && quiet(
+            st.yaw_ratio,
+            self.cfg.clear_fraction * self.cfg.yaw_threshold,
+        );
         if over_steer || over_yaw {
             self.beyond_s += h_s;
             self.within_s = 0.0;

@@ -21,9 +21,9 @@
 //! motion below `min_motion_rad` RMS) nothing is judged. With a 40 ms cycle and `K_delta` =
 //! 30 1/s, a threshold of 0.2 is passed by a lag 35 % slower than modelled.
 //!
-//! Optional (off by default): an online estimate of `K_delta` from the same intervals, a least
-//! squares fit of `delta_k - u = (delta_{k-1} - u) e^{-K h}` over the window where the delayed
-//! command `u` was held; it is reported, never applied.
+//! Not done: online re-estimation of `K_delta` and `t_a` (a plain least-squares fit of the
+//! one-interval lag is biased by the measurement noise of its regressor, 17 % at 2 mrad in a
+//! first try, so it was left out; `guard identify` on a recorded log is the way to refit).
 
 use serde::{Deserialize, Serialize};
 
@@ -50,8 +50,6 @@ pub struct MonitorConfig {
     pub min_motion_rad: f64,
     /// The yaw rate is judged above this speed only, m/s.
     pub min_speed_mps: f64,
-    /// Estimate `K_delta` online and report it (never applied).
-    pub estimate_k_delta: bool,
 }
 
 impl Default for MonitorConfig {
@@ -67,7 +65,6 @@ impl Default for MonitorConfig {
             yaw_noise_radps: 0.005,
             min_motion_rad: 0.003,
             min_speed_mps: 5.0,
-            estimate_k_delta: false,
         }
     }
 }
@@ -160,8 +157,6 @@ pub struct MonitorStatus {
     pub raised: Option<MismatchKind>,
     /// The alarm cleared at this observation.
     pub cleared: bool,
-    /// The online `K_delta` estimate (NaN when off or not yet determined).
-    pub k_delta_estimate_per_s: f64,
 }
 
 /// [`Mismatch`] as stored in a status (Copy, Default-able).
@@ -194,8 +189,6 @@ pub struct ModelMonitor {
     m2: f64,
     er2: f64,
     r2: f64,
-    kxy: f64,
-    kxx: f64,
     beyond_s: f64,
     within_s: f64,
     alarm: bool,
@@ -214,8 +207,6 @@ impl ModelMonitor {
             m2: 0.0,
             er2: 0.0,
             r2: 0.0,
-            kxy: 0.0,
-            kxx: 0.0,
             beyond_s: 0.0,
             within_s: 0.0,
             alarm: false,
@@ -249,7 +240,6 @@ impl ModelMonitor {
             steering_ratio: f64::NAN,
             yaw_ratio: f64::NAN,
             alarm: self.alarm,
-            k_delta_estimate_per_s: f64::NAN,
             ..MonitorStatus::default()
         };
         if !(self.cfg.enabled
@@ -273,17 +263,11 @@ impl ModelMonitor {
         // Predict through the delayed commands in sub-steps.
         let mut delta = d0;
         let mut t = t0;
-        let mut held: Option<f64> = None;
-        let mut single = true;
         while t < t_ns {
             let dt = PREDICT_STEP_NS.min(t_ns - t);
             let Some(u) = command_at(t.saturating_sub(ta_ns)) else {
                 return st;
             };
-            if held.is_some_and(|h| h != u) {
-                single = false;
-            }
-            held = Some(u);
             delta = u - (u - delta) * (-k * dt as f64 * 1e-9).exp();
             t += dt;
         }
@@ -299,19 +283,6 @@ impl ModelMonitor {
             let er = yaw_rate_radps - r_pred;
             self.er2 = w * self.er2 + (1.0 - w) * er * er;
             self.r2 = w * self.r2 + (1.0 - w) * r_pred * r_pred;
-        }
-        if self.cfg.estimate_k_delta {
-            if let (true, Some(u)) = (single, held) {
-                let (x, y) = (d0 - u, steering_rad - u);
-                if x.abs() > 3.0 * self.cfg.steering_noise_rad {
-                    self.kxy = w * self.kxy + (1.0 - w) * x * y;
-                    self.kxx = w * self.kxx + (1.0 - w) * x * x;
-                }
-            }
-            let a = self.kxy / self.kxx;
-            if self.kxx > 0.0 && a > 0.0 && a < 1.0 {
-                st.k_delta_estimate_per_s = -a.ln() / h_s;
-            }
         }
         let n2 = self.cfg.steering_noise_rad.powi(2);
         if self.m2 >= self.cfg.min_motion_rad.powi(2) {

@@ -10,14 +10,13 @@ const T_A_S: f64 = 0.02;
 
 /// Drives the prius at 10 m/s with seeded steering steps for `duration_s`, the guard's
 /// monitor observing at 25 Hz (commands at 100 Hz). At `change_at_s`, the plant's K_delta
-/// becomes `k_after`. Returns (time of the first alarm, alarms before the change, the last
-/// online K estimate).
+/// becomes `k_after`. Returns (time of the first alarm after the change, alarms before it).
 fn run(
     change_at_s: f64,
     k_after: f64,
     duration_s: f64,
     cfg: MonitorConfig,
-) -> (Option<f64>, usize, f64) {
+) -> (Option<f64>, usize) {
     let noise = SensorNoise {
         steering_rad: 0.002,
         yaw_rate_radps: 0.003,
@@ -47,7 +46,7 @@ fn run(
     };
     let mut mon = ModelMonitor::new(cfg, model);
     let mut sent: Vec<(u64, f64)> = Vec::new();
-    let (mut first, mut early, mut k_est) = (None, 0, f64::NAN);
+    let (mut first, mut early) = (None, 0);
     let mut changed = false;
     for i in 0..(duration_s * 100.0) as u64 {
         let t_ns = i * 10_000_000;
@@ -78,9 +77,6 @@ fn run(
                 s.yaw_rate_radps,
                 &history,
             );
-            if st.k_delta_estimate_per_s.is_finite() {
-                k_est = st.k_delta_estimate_per_s;
-            }
             if let Some(MismatchKind(kind)) = st.raised {
                 if t < change_at_s {
                     early += 1;
@@ -91,12 +87,12 @@ fn run(
             }
         }
     }
-    (first, early, k_est)
+    (first, early)
 }
 
 #[test]
 fn the_alarm_fires_when_the_steering_lag_slows_and_not_before() {
-    let (first, early, _) = run(15.0, 12.0, 25.0, MonitorConfig::default());
+    let (first, early) = run(15.0, 12.0, 25.0, MonitorConfig::default());
     assert_eq!(early, 0, "alarm before the change");
     let after = first.expect("no alarm after K_delta went from 30 to 12 1/s");
     assert!(after < 3.0, "alarm {after} s after the change");
@@ -105,18 +101,6 @@ fn the_alarm_fires_when_the_steering_lag_slows_and_not_before() {
 
 #[test]
 fn the_alarm_stays_quiet_on_a_matching_plant() {
-    let (first, early, _) = run(1e9, 30.0, 40.0, MonitorConfig::default());
+    let (first, early) = run(1e9, 30.0, 40.0, MonitorConfig::default());
     assert_eq!((first, early), (None, 0));
-}
-
-#[test]
-fn the_online_estimate_follows_the_new_lag_when_enabled() {
-    let cfg = MonitorConfig {
-        estimate_k_delta: true,
-        ..MonitorConfig::default()
-    };
-    let (_, _, k) = run(10.0, 15.0, 25.0, cfg);
-    assert!((k / 15.0 - 1.0).abs() < 0.15, "online K_delta estimate {k}");
-    let (_, _, k0) = run(1e9, 30.0, 1.0, MonitorConfig::default());
-    assert!(k0.is_nan(), "off by default");
 }

@@ -224,8 +224,10 @@ mod tests {
         let b = run(VehicleParams::prius(), PlantConfig::default(), &m).unwrap();
         assert_eq!(a, b);
         let d = duration_s(&m);
+        // Each segment rounds up to whole samples.
+        let segments = plan(&m).len() as f64;
         assert!(
-            (a.len() as f64 - d * m.rate_hz).abs() <= m.speeds_mps.len() as f64 + 8.0,
+            (a.len() as f64 - d * m.rate_hz).abs() <= segments,
             "{} vs {d}",
             a.len()
         );

@@ -18,8 +18,8 @@
 //!   drives a circle of whatever curvature the policy happened to command last);
 //! - **brakes at once, within the friction circle**: the deceleration at each step is
 //!   `clamp(sqrt((m μ g)² - a_lat²), min_brake_mps2, safe_brake_mps2)` with
-//!   `a_lat = v² |κ_path|` the lateral acceleration the path needs at the current speed (at the
-//!   first step at least the measured `|v r|`), `μ` = `friction_mu`, `m` = `friction_margin`.
+//!   `a_lat = v² |κ_path|` the lateral acceleration the path needs where the car is, at its
+//!   current speed (at the first step at least the measured `|v r|`), `μ` = `friction_mu`, `m` = `friction_margin`.
 //!   A car braking mid-corner at the limit first keeps its grip for the corner and brakes
 //!   harder as it slows down; on a straight it brakes at `safe_brake_mps2`.
 //!
@@ -319,12 +319,10 @@ impl MinimumRiskPlanner {
         for (k, o) in out.iter_mut().enumerate() {
             hint = self.closest(x.x_m, x.y_m, hint);
             let v = x.v_mps;
-            // The curvature the path needs here: the largest over the next second of travel
-            // at this speed (at least 2 m), so the braking anticipates a tightening path.
-            let span = ((v * 1.0).max(2.0) / PATH_SPACING_M) as usize;
-            let kappa = self.points[hint..=(hint + span).min(last)]
-                .iter()
-                .fold(0.0f64, |m, p| m.max(p.curvature_per_m.abs()));
+            // The lateral acceleration the path needs here, at this speed (not ahead: braking
+            // before a corner, while the tyres have grip to spare, is what shortens the part of
+            // the stop spent in it).
+            let kappa = self.points[hint].curvature_per_m.abs();
             let mut a_lat = v * v * kappa;
             if k == 0 && measured_lat_mps2.is_finite() {
                 a_lat = a_lat.max(measured_lat_mps2.abs());

@@ -660,6 +660,9 @@ fn mode_run(
         stop_time_s: None,
         max_lateral_error_after_fault_m: None,
         speed_at_fault_mps: None,
+        lateral_accel_at_fault_mps2: None,
+        reaction_s: None,
+        recovered_s: None,
     };
     Ok(ModeRun {
         summary,

@@ -9,6 +9,7 @@ pub mod demo;
 pub mod estimate;
 pub mod identify;
 pub mod ipc_layout;
+pub mod killsweep;
 pub mod replay;
 pub mod run;
 pub mod sim;
@@ -58,6 +59,9 @@ pub enum Command {
     Identify(identify::Args),
     /// Robustness sweep over a grid of scenario variations: success rate per mode and group.
     Sweep(sweep::Args),
+    /// Kill the policy at times spread over a lap, on several tracks: how often the car stops
+    /// on the track.
+    Killsweep(killsweep::Args),
 }
 
 impl Command {
@@ -73,6 +77,7 @@ impl Command {
             Command::Sim(a) => sim::run(a),
             Command::Sweep(a) => sweep::run(a),
             Command::Identify(a) => identify::run(a),
+            Command::Killsweep(a) => killsweep::run(a),
         }
     }
 }

@@ -9,7 +9,8 @@
 //! - [`plots`]: the PNG plots (paths on the track, lateral error over distance, measured vs
 //!   estimated computation time);
 //! - [`sweep`]: the robustness sweep over a grid of scenario variations;
-//! - [`fault`]: faults injected into a run (`--fault KIND@T_S`).
+//! - [`fault`]: faults injected into a run (`--fault KIND@T_S`);
+//! - [`killsweep`]: the policy killed at times spread over a lap, on several tracks.
 //!
 //! The guard itself is `guard::core::GuardCore`, driven through its `plan` / `commit` split so
 //! that the moment a plan becomes available (`t + t_c`) is explicit; the pre-compensator is
@@ -17,6 +18,7 @@
 
 pub mod config;
 pub mod fault;
+pub mod killsweep;
 pub mod plots;
 pub mod report;
 pub mod run;

@@ -67,8 +67,52 @@ impl SimReport {
             self.constant_bound_s
         );
         out.push_str(&table_rows(&self.modes));
+        out.push_str(&fault_rows(&self.modes));
         out
     }
+}
+
+/// After an injected fault (`--fault`), per mode: the guard's reaction, whether and when the
+/// car stopped on the track. Empty without faults.
+pub fn fault_rows(rows: &[ModeSummary]) -> String {
+    let mut out = String::new();
+    let Some(first) = rows.iter().find(|r| !r.faults.is_empty()) else {
+        return out;
+    };
+    let names: Vec<String> = first.faults.iter().map(|f| f.to_string()).collect();
+    let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    let _ = writeln!(out, "after the fault ({}):", names.join(", "));
+    let _ = writeln!(
+        out,
+        "{:<11} {:>9} {:>10} {:>12} {:>10} {:>10} {:>16} {:>9}",
+        "mode",
+        "v (m/s)",
+        "reaction s",
+        "recovered s",
+        "stopped",
+        "stop s",
+        "max e_y after m",
+        "off-track"
+    );
+    for r in rows {
+        let _ = writeln!(
+            out,
+            "{:<11} {:>9} {:>10} {:>12} {:>10} {:>10} {:>16} {:>9}",
+            r.mode.name(),
+            opt(r.speed_at_fault_mps),
+            opt(r.reaction_s),
+            opt(r.recovered_s),
+            match r.stopped_on_track {
+                Some(true) => "on track",
+                Some(false) => "no",
+                None => "-",
+            },
+            opt(r.stop_time_s),
+            opt(r.max_lateral_error_after_fault_m),
+            r.off_track_events
+        );
+    }
+    out
 }
 
 /// The rows alone (also used by the sweep for single cells).

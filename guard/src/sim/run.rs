@@ -149,6 +149,13 @@ pub struct ModeSummary {
     pub max_lateral_error_after_fault_m: Option<f64>,
     /// True speed when the first fault happened, m/s.
     pub speed_at_fault_mps: Option<f64>,
+    /// True lateral acceleration `|v r|` when the first fault happened, m/s².
+    pub lateral_accel_at_fault_mps2: Option<f64>,
+    /// From the first fault to the first guard cycle not in primary mode, s (guarded modes;
+    /// `None`: the guard never left primary).
+    pub reaction_s: Option<f64>,
+    /// From the first fault to the first primary cycle after the reaction, s (`None`: never).
+    pub recovered_s: Option<f64>,
 }
 
 /// A recorded sample (every `record_period_s`).
@@ -388,6 +395,8 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     let mut moving_ns = 0u64;
     let mut max_lat_after_fault = 0.0f64;
     let mut speed_at_fault = None;
+    let mut lat_at_fault = None;
+    let (mut reaction_ns, mut recovered_ns) = (None::<u64>, None::<u64>);
     let end;
 
     loop {
@@ -396,7 +405,9 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
             let Some(f) = to_come.pop() else { break };
             tracing::debug!(fault = %f, "fault injected");
             if speed_at_fault.is_none() {
-                speed_at_fault = Some(plant.state().speed_mps);
+                let st = plant.state();
+                speed_at_fault = Some(st.speed_mps);
+                lat_at_fault = Some((st.speed_mps * st.yaw_rate_radps).abs());
             }
             match f.kind {
                 k if k.is_policy_fault() => {
@@ -416,6 +427,14 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
                 Pending::Plan { at_ns, plan } => {
                     if let Driver::Guard { core, .. } = &mut driver {
                         let report = core.commit(*plan, guard_ns(at_ns));
+                        if let Some(f) = first_fault_ns.filter(|&f| at_ns >= f) {
+                            let primary = report.mode == ipc_schema::GuardMode::Primary;
+                            if reaction_ns.is_none() && !primary {
+                                reaction_ns = Some(at_ns - f);
+                            } else if reaction_ns.is_some() && recovered_ns.is_none() && primary {
+                                recovered_ns = Some(at_ns - f);
+                            }
+                        }
                         let est = report.telemetry.tc_estimate_s;
                         if est.is_finite() && core.delay_spec() != "none" {
                             est_sum += est;
@@ -691,6 +710,9 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         stop_time_s,
         max_lateral_error_after_fault_m: first_fault_ns.map(|_| max_lat_after_fault),
         speed_at_fault_mps: first_fault_ns.and(speed_at_fault),
+        lateral_accel_at_fault_mps2: first_fault_ns.and(lat_at_fault),
+        reaction_s: reaction_ns.map(|n| n as f64 * 1e-9),
+        recovered_s: recovered_ns.map(|n| n as f64 * 1e-9),
         faults,
     };
     Ok(ModeRun {

@@ -68,6 +68,26 @@ pub enum CtlCommand {
         #[arg(long)]
         text: bool,
     },
+    /// Measure a policy's answer time (query round trip) and print deadlines sized for it.
+    ///
+    /// Sends `--queries` queries to policy/NAME (on the latest plant state if a plant runs in
+    /// the domain, else on a state at rest at the origin), one at a time like the guard, and
+    /// prints the round-trip percentiles and the `query_deadline_s` / `cycle_deadline_s`
+    /// that the sizing rule in docs/live.md derives from them.
+    Probe {
+        name: String,
+        #[arg(long, value_name = "N", default_value_t = 2000)]
+        queries: u32,
+        /// How this client waits for each answer (as the guard's `ipc.wake`).
+        #[arg(long, value_name = "busy|event", default_value = "event")]
+        wake: Wake,
+        /// The planning horizon N of the guard that will query it (`guard.horizon`).
+        #[arg(long, value_name = "N", default_value_t = 8)]
+        horizon: u32,
+        /// One JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Print live telemetry, one line per interval, until SIGINT (or --count lines).
     Watch {
         /// Seconds between lines (each line shows the latest cycle).
@@ -98,6 +118,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 count,
                 json,
             } => watch(&node, timeout, every_s, count, json),
+            CtlCommand::Probe {
+                name,
+                queries,
+                wake,
+                horizon,
+                json,
+            } => probe(&node, &name, queries, wake, horizon, json, timeout),
             cmd => request(&node, cmd, timeout),
         }
     };
@@ -141,7 +168,9 @@ fn request(node: &DomainNode, cmd: CtlCommand, timeout: Duration) -> anyhow::Res
             },
             false,
         ),
-        CtlCommand::Watch { .. } => unreachable!("handled by the caller"),
+        CtlCommand::Watch { .. } | CtlCommand::Probe { .. } => {
+            unreachable!("handled by the caller")
+        }
     };
     let mut client = node.control_client(Wake::Event)?;
     let reply = client.request(&req, timeout).map_err(|e| match e {
@@ -310,9 +339,139 @@ fn watch(
     Ok(())
 }
 
+/// Deadlines sized for a policy's measured answer times (docs/live.md, "Sizing the
+/// deadlines"): a query may take `QUERY_MARGIN` times the slowest answer seen (at least 2 ms,
+/// for scheduling jitter the probe did not see); a cycle holds `horizon` typical-slow answers
+/// (p99), one slowest one (a query at its deadline), plus `QP_BUDGET_S` for the QP and the
+/// shift. Returns `(query_deadline_s, cycle_deadline_s)`.
+pub fn sized_deadlines(p99_s: f64, max_answer_s: f64, horizon: u32) -> (f64, f64) {
+    let query = (QUERY_MARGIN * max_answer_s).max(0.002);
+    let cycle = f64::from(horizon) * p99_s + query + QP_BUDGET_S;
+    (query, cycle)
+}
+
+/// Margin on the slowest observed answer.
+pub const QUERY_MARGIN: f64 = 3.0;
+/// Time a cycle needs besides the queries (Plan-B QP, shift, bookkeeping), seconds.
+pub const QP_BUDGET_S: f64 = 0.01;
+
+/// The `p`-quantile (nearest rank) of sorted values.
+fn quantile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let k = ((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    sorted[k - 1]
+}
+
+fn probe(
+    node: &DomainNode,
+    name: &str,
+    queries: u32,
+    wake: Wake,
+    horizon: u32,
+    json: bool,
+    timeout: Duration,
+) -> anyhow::Result<()> {
+    use ipc_schema::transport::QueryError;
+    use ipc_schema::{PolicyQuery, PolicyStatus, VehicleState};
+    anyhow::ensure!(
+        (1..=1_000_000).contains(&queries),
+        "--queries must be in [1, 1000000]"
+    );
+    let mut client = node.policy_client(name, wake)?;
+    let states = node.state_subscriber(Wake::BusyPoll)?;
+    let mut state = states.latest()?.unwrap_or(VehicleState::default());
+    let mut times_s = Vec::with_capacity(queries as usize);
+    let mut not_ok = 0u32;
+    for k in 0..queries {
+        if let Some(s) = states.latest()? {
+            state = s;
+        }
+        let q = PolicyQuery {
+            query_id: u64::from(k) + 1,
+            cycle_id: u64::from(k),
+            state,
+        };
+        let sent = Instant::now();
+        match client.query(&q, timeout) {
+            Ok(a) => {
+                times_s.push(sent.elapsed().as_secs_f64());
+                if a.status != PolicyStatus::Ok as u32 {
+                    not_ok += 1;
+                }
+            }
+            Err(e @ (QueryError::NoServer { .. } | QueryError::Timeout { .. })) => {
+                return Err(Exit {
+                    code: EXIT_NO_GUARD,
+                    message: format!(
+                        "policy {name:?} in domain {:?}: {e}",
+                        node.domain().as_str()
+                    ),
+                }
+                .into())
+            }
+            Err(e) => return Err(anyhow::Error::new(e).context("policy query")),
+        }
+    }
+    let mut sorted = times_s.clone();
+    sorted.sort_by(f64::total_cmp);
+    let max = *sorted.last().unwrap_or(&f64::NAN);
+    let (query_s, cycle_s) = sized_deadlines(quantile(&sorted, 0.99), max, horizon);
+    let report = serde_json::json!({
+        "policy": name,
+        "queries": queries,
+        "wake": wake.to_string(),
+        "not_ok": not_ok,
+        "round_trip_s": {
+            "median": quantile(&sorted, 0.5),
+            "p90": quantile(&sorted, 0.9),
+            "p99": quantile(&sorted, 0.99),
+            "p999": quantile(&sorted, 0.999),
+            "max": max,
+        },
+        "sized": { "query_deadline_s": query_s, "cycle_deadline_s": cycle_s, "horizon": horizon },
+    });
+    if json {
+        println!("{report}");
+    } else {
+        let ms = |p: f64| quantile(&sorted, p) * 1e3;
+        println!(
+            "policy {name}: {queries} queries ({wake} wake-up), {not_ok} not ok\n\
+             round trip ms: median {:.3}  p90 {:.3}  p99 {:.3}  p99.9 {:.3}  max {:.3}\n\
+             sized for it (horizon {horizon}): query_deadline_s = {query_s:.4}  cycle_deadline_s = {cycle_s:.4}{}",
+            ms(0.5),
+            ms(0.9),
+            ms(0.99),
+            ms(0.999),
+            max * 1e3,
+            if cycle_s > 0.04 {
+                "\n(more than the default dt_s of 0.04 s: at this load expect late plans, or use a longer dt_s)"
+            } else {
+                ""
+            }
+        );
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn deadlines_are_sized_from_the_slowest_answer() {
+        // 0.5 ms slowest answer: the 2 ms floor; 9 queries + 10 ms.
+        // 0.5 ms slowest answer: the 2 ms floor; 8 x p99 + one query + 10 ms.
+        let (q, c) = sized_deadlines(0.0002, 0.0005, 8);
+        assert_eq!(q, 0.002);
+        assert!((c - (8.0 * 0.0002 + 0.002 + 0.01)).abs() < 1e-12);
+        let (q, c) = sized_deadlines(0.002, 0.004, 8);
+        assert!((q - 0.012).abs() < 1e-12);
+        assert!((c - (8.0 * 0.002 + 0.012 + 0.01)).abs() < 1e-12);
+        assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0], 0.5), 2.0);
+        assert_eq!(quantile(&[1.0, 2.0, 3.0, 4.0], 0.99), 4.0);
+    }
 
     #[test]
     fn values_are_parsed_in_order_bool_int_float_text() {

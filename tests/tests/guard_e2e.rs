@@ -695,7 +695,9 @@ fn guard_ctl_reads_status_swaps_sets_and_watches_with_documented_exit_codes() {
         .collect();
     assert_eq!(lines.len(), 3, "{out}");
     assert!(lines[2]["cycle_id"].as_u64() > lines[0]["cycle_id"].as_u64());
-    assert!(lines.iter().all(|l| l["active_policy"] == "second" || l["active_policy"] == ""));
+    assert!(lines
+        .iter()
+        .all(|l| l["active_policy"] == "second" || l["active_policy"] == ""));
     // What the guard did meanwhile is the other tests' business (a loaded machine may make a
     // cycle overrun); this one is about the control plane.
     live.stop_guard(Signal::Int);

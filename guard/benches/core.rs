@@ -1,7 +1,15 @@
 //! Cost of the guard's per-cycle core (issue 5, part 9, in-process figures).
 //!
-//! - `qp/solve_n{8,20}`: the Plan-B step-response QP (Eq. 5) alone, solver set up once, `q` and
-//!   `b` updated per solve; goal at N = 20: median <= 100 us.
+//! - `qp/solve_n{8,20}`: the Plan-B step-response QP (Eq. 5) alone, solver set up once, the
+//!   reference of issue 5's benchmark (it changes every call; the first slot's rate bound is
+//!   active in about a fifth of the calls).
+//! - `qp/free_n{8,20}`: the same reference at a quarter of the amplitude: no bound active (the
+//!   fast path's unconstrained solve); goal at N = 20: median <= 5 us (issue 14).
+//! - `qp/active_n{8,20}`: the same with a square-wave reference whose steps the rate bound
+//!   limits (bounds active: the dual active-set method, warm started); goal at N = 20:
+//!   median <= 20 us.
+//! - `qp/clarabel_n{8,20}` and `qp/clarabel_active_n{8,20}`: `solve` and `active` on clarabel
+//!   alone, as every solve ran before the fast path (tolerance 1e-6, no refinement).
 //! - `cycle/mlp_n{8,20}`: one full guard cycle (`GuardCore::cycle`: state check, INFLUENCE bound,
 //!   shift through the buffer, N-step rollout of the in-process MLP `policy_example` net, QP,
 //!   envelope, buffer write, estimator update) on the live monotonic clock; goal at N = 20:
@@ -23,7 +31,7 @@ use criterion::{criterion_group, Criterion};
 use guard::clock::{Clock, MonotonicClock};
 use guard::core::{GuardConfig, GuardCore};
 use guard::mlp_policy::MlpPolicy;
-use guard::step_response_qp::{QpParams, StepResponseQp};
+use guard::step_response_qp::{QpParams, QpReport, StepResponseQp};
 use ipc_schema::VehicleState;
 use plant::track::Track;
 use policy_example::{DrivingPolicy, PolicyConfig};
@@ -65,6 +73,62 @@ fn reference(i: u64, n: usize, out: &mut [f64]) {
     let phase = i as f64 * 0.37;
     for (k, o) in out.iter_mut().enumerate().take(n) {
         *o = 0.15 * (phase + 0.2 * k as f64).sin() + 0.02 * (3.1 * phase).cos();
+    }
+}
+
+/// A reference whose steps (0.6 rad, every 12 slots) the rate bound (0.08 rad per slot)
+/// limits, with a first-slot range around the previous command: bounds active.
+fn reference_active(i: u64, n: usize, out: &mut [f64]) {
+    let phase = i as f64 * 0.37;
+    for (k, o) in out.iter_mut().enumerate().take(n) {
+        let s = (phase + 0.26 * k as f64).sin();
+        *o = 0.3 * s.signum() + 0.01 * (3.1 * phase + k as f64).cos();
+    }
+}
+
+/// The QP cases: (name, clarabel only, reference).
+const QP_CASES: [(&str, bool, Case); 5] = [
+    ("solve", false, Case::Issue),
+    ("free", false, Case::Free),
+    ("active", false, Case::Active),
+    ("clarabel", true, Case::Issue),
+    ("clarabel_active", true, Case::Active),
+];
+
+#[derive(Clone, Copy, PartialEq)]
+enum Case {
+    /// [`reference`] (the issue's benchmark problem; a bound is active in about a fifth of the
+    /// calls).
+    Issue,
+    /// [`reference`] at a quarter of the amplitude: no bound active.
+    Free,
+    /// [`reference_active`].
+    Active,
+}
+
+fn qp_for(n: usize, clarabel: bool) -> StepResponseQp {
+    if clarabel {
+        StepResponseQp::clarabel(qp_params(n), 1e-6, false).unwrap()
+    } else {
+        StepResponseQp::new(qp_params(n)).unwrap()
+    }
+}
+
+/// One solve of a case: the reference for call `i`, `u_start`, the first range.
+fn qp_solve(qp: &mut StepResponseQp, case: Case, i: u64, u_ref: &mut [f64]) -> QpReport {
+    let n = u_ref.len();
+    if case == Case::Free {
+        reference(i, n, u_ref);
+        u_ref.iter_mut().for_each(|v| *v *= 0.25);
+        qp.solve(black_box(u_ref), 0.01, 0.02).unwrap()
+    } else if case == Case::Active {
+        reference_active(i, n, u_ref);
+        let prev = 0.25 * (i as f64 * 0.37).sin();
+        qp.solve_with_first_range(black_box(u_ref), prev, prev - 0.08, prev + 0.08)
+            .unwrap()
+    } else {
+        reference(i, n, u_ref);
+        qp.solve(black_box(u_ref), 0.01, 0.02).unwrap()
     }
 }
 
@@ -123,18 +187,18 @@ fn mlp_core(n: usize) -> (GuardCore, Drive) {
 
 fn bench_qp(c: &mut Criterion) {
     let mut g = c.benchmark_group("qp");
-    for n in [8, 20] {
-        let mut qp = StepResponseQp::new(qp_params(n)).unwrap();
-        let mut u_ref = vec![0.0; n];
-        let mut i = 0u64;
-        g.bench_function(format!("solve_n{n}"), |b| {
-            b.iter(|| {
-                i += 1;
-                reference(i, n, &mut u_ref);
-                let r = qp.solve(black_box(&u_ref), 0.01, 0.02).unwrap();
-                black_box(r)
-            })
-        });
+    for (name, clarabel, case) in QP_CASES {
+        for n in [8, 20] {
+            let mut qp = qp_for(n, clarabel);
+            let mut u_ref = vec![0.0; n];
+            let mut i = 0u64;
+            g.bench_function(format!("{name}_n{n}"), |b| {
+                b.iter(|| {
+                    i += 1;
+                    black_box(qp_solve(&mut qp, case, i, &mut u_ref))
+                })
+            });
+        }
     }
     g.finish();
 }
@@ -180,36 +244,44 @@ const SAMPLES: usize = 20_000;
 
 fn report_percentiles() {
     println!("\nper-call distribution ({SAMPLES} samples after {WARM_UP} warm-up):");
-    for n in [8, 20] {
-        let mut qp = StepResponseQp::new(qp_params(n)).unwrap();
-        let mut u_ref = vec![0.0; n];
-        let mut samples = Vec::with_capacity(SAMPLES);
-        let mut iters = Vec::with_capacity(SAMPLES);
-        let mut allocs = 0u64;
-        for i in 0..(WARM_UP + SAMPLES) as u64 {
-            reference(i, n, &mut u_ref);
-            let a0 = ALLOCATIONS.load(Ordering::Relaxed);
-            let t = Instant::now();
-            let r = qp.solve(black_box(&u_ref), 0.01, 0.02).unwrap();
-            let dt = t.elapsed().as_nanos() as u64;
-            let a1 = ALLOCATIONS.load(Ordering::Relaxed);
-            if i as usize >= WARM_UP {
-                samples.push(dt);
-                iters.push(r.iterations);
-                allocs += a1 - a0;
+    for (name, clarabel, case) in QP_CASES {
+        for n in [8, 20] {
+            let mut qp = qp_for(n, clarabel);
+            let mut u_ref = vec![0.0; n];
+            let mut samples = Vec::with_capacity(SAMPLES);
+            let mut iters = Vec::with_capacity(SAMPLES);
+            let mut bounds = Vec::with_capacity(SAMPLES);
+            let mut paths = std::collections::BTreeMap::new();
+            let mut allocs = 0u64;
+            for i in 0..(WARM_UP + SAMPLES) as u64 {
+                let a0 = ALLOCATIONS.load(Ordering::Relaxed);
+                let t = Instant::now();
+                let r = qp_solve(&mut qp, case, i, &mut u_ref);
+                let dt = t.elapsed().as_nanos() as u64;
+                let a1 = ALLOCATIONS.load(Ordering::Relaxed);
+                if i as usize >= WARM_UP {
+                    samples.push(dt);
+                    iters.push(r.iterations);
+                    bounds.push(r.active_bounds);
+                    *paths.entry(format!("{:?}", r.path)).or_insert(0u32) += 1;
+                    allocs += a1 - a0;
+                }
             }
+            let p = percentiles(samples);
+            iters.sort_unstable();
+            bounds.sort_unstable();
+            println!(
+                "  qp/{name}_n{n}:  median {:7.2} us  p90 {:7.2} us  p99 {:7.2} us  max {:8.1} us  (iterations median {}, active bounds median {} max {}, paths {paths:?}, heap allocations per solve {:.3})",
+                p.median_us,
+                p.p90_us,
+                p.p99_us,
+                p.max_us,
+                iters[iters.len() / 2],
+                bounds[bounds.len() / 2],
+                bounds[bounds.len() - 1],
+                allocs as f64 / SAMPLES as f64
+            );
         }
-        let p = percentiles(samples);
-        iters.sort_unstable();
-        println!(
-            "  qp/solve_n{n}:  median {:7.1} us  p90 {:7.1} us  p99 {:7.1} us  max {:8.1} us  (iterations median {}, heap allocations per solve {:.3})",
-            p.median_us,
-            p.p90_us,
-            p.p99_us,
-            p.max_us,
-            iters[iters.len() / 2],
-            allocs as f64 / SAMPLES as f64
-        );
     }
     let clock = MonotonicClock::new();
     for n in [8, 20] {

@@ -89,7 +89,7 @@ use crate::rollout::{
 };
 use crate::shift::shift_state;
 use crate::state_check::{StateCheck, StateCheckConfig, StateCheckCounters};
-use crate::step_response_qp::{QpError, QpParams, QpReport, QpStatus, StepResponseQp};
+use crate::step_response_qp::{QpError, QpParams, QpPath, QpReport, QpStatus, StepResponseQp};
 use crate::watchdog::{CycleHealth, Fault, Transition, Watchdog, WatchdogParams};
 
 /// What the primary's plan is made of.
@@ -588,6 +588,11 @@ pub struct CoreCounters {
     pub estimator_rejections: u64,
     /// Minimum-risk plans written (a braking plan along the last verified path).
     pub minimum_risk_plans: u64,
+    /// Plan-B QP solves by path (issue 14: how often bounds are active): the unconstrained
+    /// minimiser was feasible / the dual active-set method / clarabel as the last resort.
+    pub qp_unconstrained: u64,
+    pub qp_active_set: u64,
+    pub qp_clarabel: u64,
 }
 
 /// The guard core. See the module docs.
@@ -1040,13 +1045,21 @@ impl GuardCore {
                     self.qp.feasible_fallback(&self.u_ref[..n], mid);
                     QpReport {
                         status: QpStatus::Failed,
+                        path: QpPath::Fallback,
                         iterations: 0,
+                        active_bounds: 0,
                         solve_time_s: 0.0,
                         cost: f64::NAN,
                     }
                 }
             };
             pending.qp = Some(report);
+            match report.path {
+                QpPath::Unconstrained => self.counters.qp_unconstrained += 1,
+                QpPath::ActiveSet => self.counters.qp_active_set += 1,
+                QpPath::Clarabel => self.counters.qp_clarabel += 1,
+                QpPath::Fallback => {}
+            }
             if report.status == QpStatus::Failed {
                 // Counted, logged, flagged, and never executed: the cycle is faulty and writes
                 // nothing, so the rest of the last verified plan plays out (bounded by the

@@ -15,6 +15,7 @@
 pub mod clock;
 pub mod config;
 pub mod core;
+pub mod dual_active_set;
 pub mod envelope;
 pub mod estimators;
 pub mod identify;

@@ -35,15 +35,41 @@
 //! makes each interior-point iteration cheaper (76 against 90 us median at `N = 20` in one
 //! side-by-side comparison, see BENCHMARKS.md).
 //!
-//! # Solver reuse
+//! # Solving it: an exact fast path, clarabel as the reference and last resort
 //!
-//! The solver is set up once (presolve and zero-dropping off, so clarabel accepts data updates;
-//! iterative refinement off, which halves the solve time at this size; tolerances 1e-6, i.e.
-//! micro-radians). Per cycle only `q` (from `û`) and `b` (from `u_start` and the first range) change,
-//! written with clarabel's `update_q` / `update_b`. `P` and `A` are rewritten in place
-//! (`update_P`, `update_A`, same sparsity) only when `Q_ac`, `R_ac`, `K` or `dt` change. If the
-//! solver does not reach a solution the caller gets [`StepResponseQp::feasible_fallback`]: `û`
-//! clipped into the bounds step by step.
+//! The Hessian of the dense form, `H = Q_ac GᵀG + R_ac I`, depends only on the parameters
+//! (`Q_ac`, `R_ac`, `K_δ`, `dt`), so it is Cholesky-factored once and re-factored only when one
+//! of them changes. Each solve forms the linear term `c = Q_ac Gᵀ (g u_0 - û)` (`½ uᵀHu + cᵀu`
+//! is half the Eq. 5 cost plus a constant) and hands it to [`crate::dual_active_set`]:
+//!
+//! 1. the unconstrained minimiser `-H⁻¹ c` (two triangular solves); if it satisfies every bound
+//!    it is the optimum: the QP is strictly convex (`H` is positive definite, see below), so a
+//!    point that is stationary with all multipliers zero and primal feasible satisfies the KKT
+//!    conditions, which are sufficient (path [`QpPath::Unconstrained`]);
+//! 2. otherwise a dense dual active-set method (Goldfarb-Idnani), warm started from the
+//!    previous solve's active set, which ends at the exact KKT point (path
+//!    [`QpPath::ActiveSet`]);
+//! 3. if that gives up (inconsistent bounds, iteration limit, an ill-conditioned `H` at a
+//!    corner of the parameter ranges), clarabel solves the lifted form below (path
+//!    [`QpPath::Clarabel`]); if clarabel fails too the caller gets the feasible fallback and
+//!    [`QpStatus::Failed`], which the guard core reports as `Fault::QpFailed`.
+//!
+//! `H` is positive definite even with `R_ac = 0`: `G` is lower triangular with diagonal
+//! `1 - a > 0`, hence invertible, so `uᵀ GᵀG u = |G u|² > 0` for `u ≠ 0`.
+//!
+//! Neither path 1 nor path 2 allocates on the heap (all storage is sized for the horizon when the
+//! QP is built). `guard/tests/qp_equivalence.rs` checks both against clarabel with tight
+//! tolerances ([`StepResponseQp::reference`]) on 10,000 seeded random problems.
+//!
+//! # Clarabel, set up once
+//!
+//! The clarabel solver is set up once (presolve and zero-dropping off, so clarabel accepts data
+//! updates; iterative refinement off, which halves the solve time at this size; tolerances 1e-6,
+//! i.e. micro-radians). Per solve only `q` (from `û`) and `b` (from `u_start` and the first
+//! range) change, written with clarabel's `update_q` / `update_b`. `P` and `A` are rewritten in
+//! place (`update_P`, `update_A`, same sparsity) only when `Q_ac`, `R_ac`, `K` or `dt` change.
+//! If the solver does not reach a solution the caller gets [`StepResponseQp::feasible_fallback`]:
+//! `û` clipped into the bounds step by step.
 
 // Matrix code: index loops mirror the sums of Eq. (5).
 #![allow(clippy::needless_range_loop)]
@@ -53,6 +79,7 @@ use clarabel::solver::{
     DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
 };
 
+use crate::dual_active_set::{Bounds, DualActiveSet};
 use crate::rollout::MAX_HORIZON;
 
 /// Parameters of the Plan-B QP.
@@ -99,12 +126,31 @@ pub enum QpStatus {
     Failed,
 }
 
+/// Which solver produced the answer (module docs, "Solving it").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpPath {
+    /// The unconstrained minimiser satisfied every bound.
+    Unconstrained,
+    /// The dual active-set method.
+    ActiveSet,
+    /// Clarabel (the fast path gave up, or a reference solver).
+    Clarabel,
+    /// No solver ran or none succeeded: the feasible fallback.
+    Fallback,
+}
+
 /// What a solve did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QpReport {
     pub status: QpStatus,
+    pub path: QpPath,
+    /// Active-set steps ([`QpPath::ActiveSet`]), interior-point iterations
+    /// ([`QpPath::Clarabel`]), else 0.
     pub iterations: u32,
-    /// Wall time inside clarabel's solve, as clarabel measures it (seconds).
+    /// Bounds active at the answer (fast path only; 0 for clarabel and the fallback).
+    pub active_bounds: u32,
+    /// Wall time of the solve (the fast path's, measured around it; clarabel's, as clarabel
+    /// measures it), seconds.
     pub solve_time_s: f64,
     /// The Eq. (5) cost of the returned `u`.
     pub cost: f64,
@@ -153,6 +199,13 @@ pub struct StepResponseQp {
     /// `g_k = 1 - r_k`, `k = 1..N`.
     g_free: Vec<f64>,
     solver: DefaultSolver<f64>,
+    /// The fast path; `None` when `H` could not be factored (clarabel solves everything).
+    dual: Option<DualActiveSet>,
+    /// Only clarabel (a reference solver, [`StepResponseQp::reference`]).
+    clarabel_only: bool,
+    /// Linear term `c` of the dense form, and `g u_0 - û`.
+    c: Vec<f64>,
+    resid: Vec<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
     p_nz: Vec<f64>,
@@ -169,7 +222,38 @@ impl std::fmt::Debug for StepResponseQp {
 }
 
 impl StepResponseQp {
+    /// The Plan-B QP: fast path first, clarabel (tolerance 1e-6) as the last resort.
     pub fn new(params: QpParams) -> Result<Self, QpError> {
+        Self::build(params, 1e-6, false)
+    }
+
+    /// A clarabel-only solver with tolerance `tolerance` (gap and feasibility) and iterative
+    /// refinement on: the reference the fast path is tested against.
+    pub fn reference(params: QpParams, tolerance: f64) -> Result<Self, QpError> {
+        Self::clarabel(params, tolerance, true)
+    }
+
+    /// A clarabel-only solver; `new`'s last resort is `clarabel(params, 1e-6, false)` (the
+    /// configuration every solve used before the fast path; benchmarked side by side).
+    pub fn clarabel(
+        params: QpParams,
+        tolerance: f64,
+        iterative_refinement: bool,
+    ) -> Result<Self, QpError> {
+        if !(tolerance.is_finite() && tolerance > 0.0) {
+            return Err(QpError::Param {
+                field: "tolerance",
+                value: tolerance,
+                why: "must be finite and positive",
+            });
+        }
+        let mut qp = Self::build(params, tolerance, iterative_refinement)?;
+        qp.clarabel_only = true;
+        qp.dual = None;
+        Ok(qp)
+    }
+
+    fn build(params: QpParams, tolerance: f64, refinement: bool) -> Result<Self, QpError> {
         params.validate()?;
         let n = params.horizon;
         let mut g_mat = vec![0.0; n * n];
@@ -191,32 +275,67 @@ impl StepResponseQp {
 
         let settings = DefaultSettings::<f64> {
             verbose: false,
-            max_iter: 50,
+            max_iter: if refinement { 200 } else { 50 },
             presolve_enable: false,
             input_sparse_dropzeros: false,
-            tol_gap_abs: 1e-6,
-            tol_gap_rel: 1e-6,
-            tol_feas: 1e-6,
+            tol_gap_abs: tolerance,
+            tol_gap_rel: tolerance,
+            tol_feas: tolerance,
             // Refinement re-solves the KKT system up to 10 times per step; at this size it
             // halves the speed without changing the answer (the termination test is on the
-            // true residuals, so the returned accuracy is the same).
-            iterative_refinement_enable: false,
+            // true residuals, so the returned accuracy is the same). A reference wants its
+            // tight tolerance reached, so it keeps it.
+            iterative_refinement_enable: refinement,
             ..DefaultSettings::default()
         };
         let cones = [ZeroConeT(n), NonnegativeConeT(4 * n)];
         let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
             .map_err(|e| QpError::Setup(format!("{e:?}")))?;
-        Ok(Self {
+        let mut qp = Self {
             params,
             g_mat,
             g_free,
             solver,
+            dual: None,
+            clarabel_only: false,
+            c: vec![0.0; n],
+            resid: vec![0.0; n],
             q,
             b,
             p_nz,
             a_nz: a.nzval,
             u: vec![0.0; n],
-        })
+        };
+        qp.factor_hessian();
+        Ok(qp)
+    }
+
+    /// Factors `H = Q_ac GᵀG + R_ac I` for the fast path (module docs); without a factor every
+    /// solve goes to clarabel.
+    fn factor_hessian(&mut self) {
+        let n = self.params.horizon;
+        let (q, r) = (self.params.q_ac, self.params.r_ac);
+        let mut h = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..=i {
+                // (GᵀG)_ij = Σ_k G_ki G_kj, G lower triangular: k >= max(i, j) = i.
+                let mut s = 0.0;
+                for k in i..n {
+                    s += self.g_mat[k * n + i] * self.g_mat[k * n + j];
+                }
+                let v = q * s + if i == j { r } else { 0.0 };
+                h[i * n + j] = v;
+                h[j * n + i] = v;
+            }
+        }
+        let mut dual = self.dual.take().unwrap_or_else(|| DualActiveSet::new(n));
+        match dual.factor(&h) {
+            Ok(()) => self.dual = Some(dual),
+            Err(e) => {
+                tracing::info!(error = %e, params = ?self.params, "Plan-B QP: clarabel only");
+                self.dual = None;
+            }
+        }
     }
 
     pub fn params(&self) -> &QpParams {
@@ -234,10 +353,18 @@ impl StepResponseQp {
                 why: "cannot change on a set-up solver",
             });
         }
+        let old = self.params;
         self.params = params;
+        let hessian_changed = (old.q_ac, old.r_ac, old.k_delta_per_s, old.dt_s)
+            != (params.q_ac, params.r_ac, params.k_delta_per_s, params.dt_s);
+        if !hessian_changed {
+            // Only bounds changed: they enter through b on every solve.
+            return Ok(());
+        }
         fill_g(&self.params, &mut self.g_mat, &mut self.g_free);
         fill_p(&self.params, &mut self.p_nz);
         self.a_nz = constraint_matrix(params.horizon, lag_factor(&self.params)).nzval;
+        self.factor_hessian();
         self.solver
             .update_P(&self.p_nz)
             .and_then(|()| self.solver.update_A(&self.a_nz))
@@ -281,7 +408,17 @@ impl StepResponseQp {
         let (lo, hi) = self.first_range(first_lo_rad, first_hi_rad);
         if !(u_start_rad.is_finite() && u_ref.iter().all(|v| v.is_finite())) {
             self.fallback_in_range(u_ref, lo, hi);
-            return Ok(self.report(QpStatus::Failed, 0, 0.0, u_ref, u_start_rad));
+            return Ok(self.report(
+                QpStatus::Failed,
+                QpPath::Fallback,
+                0,
+                0.0,
+                u_ref,
+                u_start_rad,
+            ));
+        }
+        if let Some(report) = self.solve_fast(u_ref, u_start_rad, lo, hi) {
+            return Ok(report);
         }
         // q = [0, -Q û]; b carries u_0 (first lag row) and the first slot's range.
         for k in 0..n {
@@ -305,23 +442,101 @@ impl StepResponseQp {
         let (iters, time) = (sol.iterations, sol.solve_time);
         if status == QpStatus::Failed || sol.x.iter().any(|v| !v.is_finite()) {
             self.fallback_in_range(u_ref, lo, hi);
-            return Ok(self.report(QpStatus::Failed, iters, time, u_ref, u_start_rad));
+            return Ok(self.report(
+                QpStatus::Failed,
+                QpPath::Fallback,
+                iters,
+                time,
+                u_ref,
+                u_start_rad,
+            ));
         }
         // Interior-point iterates sit a tolerance inside or outside the bounds: project so the
         // returned commands satisfy them exactly.
+        self.u.copy_from_slice(&sol.x[..n]);
+        self.project(lo, hi);
+        Ok(self.report(status, QpPath::Clarabel, iters, time, u_ref, u_start_rad))
+    }
+
+    /// Paths 1 and 2 of the module docs; `None` when the fast path is off or gave up.
+    fn solve_fast(
+        &mut self,
+        u_ref: &[f64],
+        u_start_rad: f64,
+        lo: f64,
+        hi: f64,
+    ) -> Option<QpReport> {
+        if self.clarabel_only {
+            return None;
+        }
+        let started = std::time::Instant::now();
+        let n = self.params.horizon;
+        // c = Q Gᵀ (g u_0 - û).
+        for k in 0..n {
+            self.resid[k] = self.g_free[k] * u_start_rad - u_ref[k];
+        }
+        for j in 0..n {
+            let mut s = 0.0;
+            for k in j..n {
+                s += self.g_mat[k * n + j] * self.resid[k];
+            }
+            self.c[j] = self.params.q_ac * s;
+        }
+        let bounds = Bounds {
+            first_lo: lo,
+            first_hi: hi,
+            max: self.params.steering_max_rad,
+            step: self.params.max_step_rad(),
+        };
+        let dual = self.dual.as_mut()?;
+        if let Err(e) = dual.solve(&self.c, bounds) {
+            tracing::debug!(error = %e, "Plan-B QP fast path gave up; solving with clarabel");
+            return None;
+        }
+        let (iterations, active) = (dual.iterations(), dual.active().len() as u32);
+        self.u.copy_from_slice(dual.solution());
+        // The answer meets every bound to 1e-11; make it exact.
+        self.project(lo, hi);
+        let path = if iterations == 0 {
+            QpPath::Unconstrained
+        } else {
+            QpPath::ActiveSet
+        };
+        let time = started.elapsed().as_secs_f64();
+        let mut report = self.report(QpStatus::Solved, path, iterations, time, u_ref, u_start_rad);
+        report.active_bounds = active;
+        Some(report)
+    }
+
+    /// Clips `u` into the bounds slot by slot, `u_1` into `[lo, hi]`.
+    fn project(&mut self, lo: f64, hi: f64) {
         let max = self.params.steering_max_rad;
         let step = self.params.max_step_rad();
         let mut prev = 0.0;
-        for k in 0..n {
+        for k in 0..self.params.horizon {
             let v = if k == 0 {
-                sol.x[0].clamp(lo, hi)
+                self.u[0].clamp(lo, hi)
             } else {
-                sol.x[k].clamp(prev - step, prev + step).clamp(-max, max)
+                self.u[k].clamp(prev - step, prev + step).clamp(-max, max)
             };
             self.u[k] = v;
             prev = v;
         }
-        Ok(self.report(status, iters, time, u_ref, u_start_rad))
+    }
+
+    /// The bounds active at the last fast-path answer with their Eq. (5) multipliers `μ >= 0`
+    /// (`∇J(u) + Σ μ n = 0` for the Eq. 5 cost `J`): `(id, μ)` with `id = 4 i + kind` for slot
+    /// `i` (0-based), kind 0: `u_i <= hi_i`, 1: `-u_i <= -lo_i`, 2: `u_i - u_{i-1} <= ρ`,
+    /// 3: `u_{i-1} - u_i <= ρ` (`hi_0`, `lo_0` the first slot's range, else `±δ_max`). Empty after
+    /// a clarabel or fallback answer.
+    pub fn active_bounds(&self, report: &QpReport) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let fast = matches!(report.path, QpPath::Unconstrained | QpPath::ActiveSet);
+        let (ids, lambdas): (&[usize], &[f64]) = match (&self.dual, fast) {
+            (Some(d), true) => (d.active(), d.multipliers()),
+            _ => (&[], &[]),
+        };
+        // ½uᵀHu + cᵀu is half of J.
+        ids.iter().copied().zip(lambdas.iter().map(|l| 2.0 * l))
     }
 
     /// The commands `u_1..u_N` of the last solve.
@@ -408,6 +623,7 @@ impl StepResponseQp {
     fn report(
         &self,
         status: QpStatus,
+        path: QpPath,
         iterations: u32,
         solve_time_s: f64,
         u_ref: &[f64],
@@ -415,7 +631,9 @@ impl StepResponseQp {
     ) -> QpReport {
         QpReport {
             status,
+            path,
             iterations,
+            active_bounds: 0,
             solve_time_s,
             cost: self.cost(u_ref, u_start_rad, &self.u),
         }

@@ -139,3 +139,23 @@ fn with_the_authors_gazebo_trace_too_the_guard_brings_it_round() {
         g.mean_compute_s
     );
 }
+
+#[test]
+fn the_qp_fast_path_solves_every_plan_b_cycle() {
+    // Issue 14: clarabel is only the last resort; on the headline scenario the unconstrained
+    // solve or the dual active-set method answers every cycle. The counts say how often a
+    // bound was active at the optimum (printed for the closing note).
+    for m in [Mode::Constant, Mode::Influence, Mode::Calibrated] {
+        let g = row(m);
+        let q = g.qp_paths.expect("guarded modes count QP paths");
+        println!(
+            "{m}: {} QP solves, {} unconstrained, {} with active bounds, {} clarabel",
+            q.unconstrained + q.active_set + q.clarabel,
+            q.unconstrained,
+            q.active_set,
+            q.clarabel
+        );
+        assert_eq!(q.clarabel, 0, "{m}: {q:?}");
+        assert!(q.unconstrained + q.active_set > 0, "{m}: {q:?}");
+    }
+}

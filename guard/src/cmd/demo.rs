@@ -638,6 +638,7 @@ fn mode_run(
         late_plans: Some(s.late_plans),
         cycles: s.cycles as u64,
         plans_written: None,
+        qp_paths: None,
         envelope_clamps: Some(s.clamped_commands),
         minimum_risk_ticks: None,
         mean_compute_s: mean_tc,

@@ -97,6 +97,17 @@ pub struct Failure {
     pub lap: u32,
 }
 
+/// Plan-B QP solves of a run by [`crate::step_response_qp::QpPath`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct QpPathCounts {
+    /// No bound active at the optimum.
+    pub unconstrained: u64,
+    /// Bounds active, solved by the dual active-set method.
+    pub active_set: u64,
+    /// The fast path gave up; clarabel solved.
+    pub clarabel: u64,
+}
+
 /// One mode's result: the table row.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ModeSummary {
@@ -122,6 +133,8 @@ pub struct ModeSummary {
     pub envelope_clamps: Option<u64>,
     /// Ticks spent in the minimum-risk command (after the end of the safe buffer).
     pub minimum_risk_ticks: Option<u64>,
+    /// Plan-B QP solves by path (guarded modes): how often bounds were active.
+    pub qp_paths: Option<QpPathCounts>,
     pub mean_compute_s: f64,
     pub max_compute_s: f64,
     /// Mean `t̂_c` (guarded modes with a delay estimate).
@@ -632,7 +645,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         now_ns = to;
     }
 
-    let (late_plans, plans_written, envelope_clamps, minimum_risk_ticks) = match &driver {
+    let (late_plans, plans_written, envelope_clamps, minimum_risk_ticks, qp_paths) = match &driver {
         Driver::Guard { core, .. } => {
             let shared = core.shared_plan();
             let tick = shared.stats();
@@ -643,9 +656,14 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
                 Some(c.plans_written),
                 Some(c.plan_clamps + tick.clamped),
                 Some(tick.minimum_risk_ticks),
+                Some(QpPathCounts {
+                    unconstrained: c.qp_unconstrained,
+                    active_set: c.qp_active_set,
+                    clarabel: c.qp_clarabel,
+                }),
             )
         }
-        Driver::Direct { .. } => (None, None, None, None),
+        Driver::Direct { .. } => (None, None, None, None, None),
     };
 
     let mut lap_times_s = Vec::new();
@@ -689,6 +707,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         late_plans,
         cycles,
         plans_written,
+        qp_paths,
         envelope_clamps,
         minimum_risk_ticks,
         mean_compute_s: if cycles > 0 {

@@ -449,7 +449,9 @@ impl DualActiveSet {
         forward(&self.kchol, n, 0, &mut self.v[..m]);
         let wp2 = dot(&self.wp, &self.wp);
         let d2 = wp2 - dot(&self.v[..m], &self.v[..m]);
-        if !(d2 > DEPENDENCE_TOL * wp2) {
+        // NaN counts as dependent.
+        let independent = d2 > DEPENDENCE_TOL * wp2;
+        if !independent {
             return false;
         }
         self.append_computed(id, d2, lambda);
@@ -486,9 +488,9 @@ impl DualActiveSet {
         self.refactor_from(j)
     }
 
-    /// Moves active entry `from` to position `to <= from` (id, `W` column, `K` row and column
-    /// restricted to the entries before `to`... all of them, see below). The multiplier is
-    /// the caller's.
+    /// Moves active entry `from` to position `to <= from`: its id and `W` column. `K` and its
+    /// factor for the moved entries are rebuilt by [`DualActiveSet::refactor_from`]; the
+    /// multiplier is the caller's.
     fn move_entry(&mut self, from: usize, to: usize) {
         if from == to {
             return;

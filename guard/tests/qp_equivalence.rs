@@ -171,7 +171,9 @@ impl Literal {
         u: &[f64],
     ) -> Option<Vec<f64>> {
         let n = self.n;
-        let rows = || (0..4 * n).filter(|&id| !(id < 4 && id % 4 >= 2) && !(id == 1 && lo == hi));
+        // Slot 1's rate rows are its range; a one-point range is one row.
+        let skip = |id: usize| (2..4).contains(&id) || (id == 1 && lo == hi);
+        let rows = || (0..4 * n).filter(move |&id| !skip(id));
         let mut ids: Vec<usize> = rows()
             .filter(|&id| bound(id, u, lo, hi, p).0 >= -1e-6)
             .collect();

@@ -1970,10 +1970,13 @@ mod tests {
             assert_eq!(core.cycle(&s, &clock).mode, GuardMode::Primary);
         }
         let end = core.shared_plan().buffer().safe_end_ns();
-        // A weight no valid configuration allows (the ranges refuse it): every QP fails.
+        // A weight no valid configuration allows (the ranges refuse it): clarabel fails on
+        // every QP. (The fast path solves it, u = 0 to rounding: it is switched off here, as
+        // if it had given up.)
         let mut p = core.config().qp_params();
         p.r_ac = 1e300;
         core.qp.set_params(p).unwrap();
+        core.qp.set_fast_path(false);
         for k in 10..20 {
             let s = straight(k, 0);
             clock.set_ns(s.stamp_ns + MS);
@@ -2007,6 +2010,7 @@ mod tests {
         assert!(failures >= 3, "{failures}");
         // Valid weights again: back to the primary after K = 2 cycles with a solved QP.
         core.qp.set_params(core.config().qp_params()).unwrap();
+        core.qp.set_fast_path(true);
         let modes: Vec<GuardMode> = (20..24)
             .map(|k| {
                 let s = straight(k, 0);

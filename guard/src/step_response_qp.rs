@@ -338,6 +338,13 @@ impl StepResponseQp {
         }
     }
 
+    /// Turns the fast path off (`false`: every solve goes to clarabel) or back on; for tests of
+    /// what happens when the fast path gives up.
+    #[cfg(test)]
+    pub(crate) fn set_fast_path(&mut self, on: bool) {
+        self.clarabel_only = !on;
+    }
+
     pub fn params(&self) -> &QpParams {
         &self.params
     }

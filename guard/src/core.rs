@@ -553,6 +553,10 @@ impl PendingPlan {
     pub fn tc_estimate_s(&self) -> f64 {
         self.tc_estimate_s
     }
+    /// The Plan-B QP's report (Plan B with a plan only).
+    pub fn qp_report(&self) -> Option<&QpReport> {
+        self.qp.as_ref()
+    }
 }
 
 /// What one cycle did.
@@ -1457,6 +1461,8 @@ mod tests {
         predictions: Vec<(u64, KinematicState)>,
         /// Largest |plant - prediction| position error at the predicted time, m.
         max_prediction_error_m: f64,
+        /// Predictions compared with the plant (each at its own time, not only on whole ms).
+        compared: usize,
     }
 
     impl Loop {
@@ -1478,6 +1484,7 @@ mod tests {
                 reports: Vec::new(),
                 predictions: Vec::new(),
                 max_prediction_error_m: 0.0,
+                compared: 0,
             }
         }
 
@@ -1509,9 +1516,24 @@ mod tests {
                     let (_, s, a) = self.queue.pop_front().unwrap();
                     self.applied = (s, a);
                 }
-                if let Some(&(_, x0)) = self.predictions.iter().find(|(tp, _)| *tp == t) {
-                    let e = (x0.x_m - self.plant.x_m).hypot(x0.y_m - self.plant.y_m);
+                // Every prediction whose time falls in [t, t + 1 ms): the applied command is
+                // constant over the step (commands change on whole milliseconds only), so the
+                // plant's state at that instant is one partial step away.
+                for &(tp, x0) in self
+                    .predictions
+                    .iter()
+                    .filter(|(tp, _)| (t..t + MS).contains(tp))
+                {
+                    let at = step_with_lag(
+                        &p,
+                        &self.plant,
+                        self.applied.0,
+                        self.applied.1,
+                        (tp - t) as f64 * 1e-9,
+                    );
+                    let e = (x0.x_m - at.x_m).hypot(x0.y_m - at.y_m);
                     self.max_prediction_error_m = self.max_prediction_error_m.max(e);
+                    self.compared += 1;
                 }
                 self.plant = step_with_lag(&p, &self.plant, self.applied.0, self.applied.1, 0.001);
                 self.t_ns += MS;
@@ -1594,6 +1616,8 @@ mod tests {
         let mut l = Loop::new(core, 1.0);
         l.run(3_000, &mut |_| 10 * MS);
         assert!(l.predictions.len() > 70);
+        let due = l.predictions.iter().filter(|(tp, _)| *tp < l.t_ns).count();
+        assert_eq!(l.compared, due, "every prediction compared");
         assert!(
             l.max_prediction_error_m < 2e-3,
             "prediction error {} m",
@@ -1640,6 +1664,12 @@ mod tests {
         let core = core_with(cfg("influence"), Box::new(InProcess::new("lk", lane_keep)));
         let mut l = Loop::new(core, 0.5);
         l.run(8_000, &mut |c| (8 + c % 3) * MS);
+        // Every cycle's prediction was compared (INFLUENCE's bound is not a whole number of
+        // milliseconds, so the predicted times almost never fall on the plant's 1 ms grid),
+        // except those still in the future when the run ended.
+        let due = l.predictions.iter().filter(|(tp, _)| *tp < l.t_ns).count();
+        assert!(due >= 190, "{due} predictions");
+        assert_eq!(l.compared, due);
         let r = l.reports.last().unwrap();
         // A bound above the samples it has seen, far below the 0.2 s prior.
         assert!(

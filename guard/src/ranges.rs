@@ -201,6 +201,22 @@ pub const SIM: &[Param] = &[
         Range::closed(0.01, 1e4),
     ),
     real("guard.sim.runoff_m", Range::above(0.0, 1000.0)),
+    real(
+        "guard.sim.guard_compute_model.fixed_s",
+        Range::closed(0.0, 0.1),
+    ),
+    real(
+        "guard.sim.guard_compute_model.per_rollout_step_s",
+        Range::closed(0.0, 0.01),
+    ),
+    real(
+        "guard.sim.guard_compute_model.per_active_set_step_s",
+        Range::closed(0.0, 0.01),
+    ),
+    real(
+        "guard.sim.guard_compute_model.clarabel_s",
+        Range::closed(0.0, 0.1),
+    ),
 ];
 
 /// A value outside its range.

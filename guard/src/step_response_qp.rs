@@ -211,6 +211,9 @@ pub struct StepResponseQp {
     p_nz: Vec<f64>,
     a_nz: Vec<f64>,
     u: Vec<f64>,
+    /// The solver's answer before [`StepResponseQp::project`] (for the tests of what the
+    /// solvers themselves return).
+    u_raw: Vec<f64>,
 }
 
 impl std::fmt::Debug for StepResponseQp {
@@ -305,6 +308,7 @@ impl StepResponseQp {
             p_nz,
             a_nz: a.nzval,
             u: vec![0.0; n],
+            u_raw: vec![0.0; n],
         };
         qp.factor_hessian();
         Ok(qp)
@@ -461,6 +465,7 @@ impl StepResponseQp {
         // Interior-point iterates sit a tolerance inside or outside the bounds: project so the
         // returned commands satisfy them exactly.
         self.u.copy_from_slice(&sol.x[..n]);
+        self.u_raw.copy_from_slice(&self.u);
         self.project(lo, hi);
         Ok(self.report(status, QpPath::Clarabel, iters, time, u_ref, u_start_rad))
     }
@@ -502,6 +507,7 @@ impl StepResponseQp {
         }
         let (iterations, active) = (dual.iterations(), dual.active().len() as u32);
         self.u.copy_from_slice(dual.solution());
+        self.u_raw.copy_from_slice(&self.u);
         // The answer meets every bound to 1e-11; make it exact.
         self.project(lo, hi);
         let path = if iterations == 0 {
@@ -549,6 +555,12 @@ impl StepResponseQp {
     /// The commands `u_1..u_N` of the last solve.
     pub fn solution(&self) -> &[f64] {
         &self.u
+    }
+
+    /// The last solve's answer as the solver returned it, before the final projection onto
+    /// the bounds (the fallback's own commands after a [`QpPath::Fallback`]).
+    pub fn unprojected_solution(&self) -> &[f64] {
+        &self.u_raw
     }
 
     /// The lagged response `y_k = u_0 + Σ_{i<=k} (u_i - u_{i-1}) r_{k-i+1}` of `u` (Eq. 5's inner
@@ -602,6 +614,7 @@ impl StepResponseQp {
             self.u[k] = v;
             prev = v;
         }
+        self.u_raw.copy_from_slice(&self.u);
     }
 
     /// `[lo, hi]` intersected with the steering bounds; never empty, always finite.
@@ -1063,9 +1076,29 @@ mod tests {
             let mut qp = StepResponseQp::new(p).unwrap();
             let rep = qp.solve(&u_ref[..n], u_start, u_prev).unwrap();
             prop_assert!(rep.status != QpStatus::Failed, "{:?}", rep);
-            let u = qp.solution();
             let step = p.max_step_rad();
-            let mut prev = u_prev.clamp(-p.steering_max_rad, p.steering_max_rad);
+            let start = u_prev.clamp(-p.steering_max_rad, p.steering_max_rad);
+            // The solver's own answer, before the projection that makes the bounds exact: the
+            // fast path meets them to 1e-11 (module docs), clarabel to its 1e-6 tolerance. A
+            // solver that ignored a bound would be caught here, not hidden by the clipping.
+            let tol = match rep.path {
+                QpPath::Unconstrained | QpPath::ActiveSet => 1e-9,
+                _ => 1e-5,
+            };
+            let raw = qp.unprojected_solution().to_vec();
+            let mut prev = start;
+            for &v in &raw {
+                prop_assert!(v.is_finite());
+                prop_assert!(v.abs() <= p.steering_max_rad + tol, "{:?} {:?}", rep.path, raw);
+                prop_assert!((v - prev).abs() <= step + tol, "{:?} {:?}", rep.path, raw);
+                prev = v;
+            }
+            // The projection only removes that residue.
+            let u = qp.solution();
+            for (&v, &w) in u.iter().zip(&raw) {
+                prop_assert!((v - w).abs() <= 2.0 * tol * n as f64, "projection moved {} to {}", w, v);
+            }
+            let mut prev = start;
             for &v in u {
                 prop_assert!(v.is_finite());
                 prop_assert!(v.abs() <= p.steering_max_rad + 1e-12);
@@ -1076,6 +1109,8 @@ mod tests {
             // absolute plus relative, on ½xᵀPx + qᵀx, i.e. half the Eq. 5 cost plus a
             // constant; the final projection onto the bounds adds at most as much again).
             let c = rep.cost;
+            let c_raw = qp.cost(&u_ref[..n], u_start, &raw);
+            prop_assert!((c - c_raw).abs() <= 1e-6 * (1.0 + c_raw), "projection cost {} vs {}", c, c_raw);
             qp.feasible_fallback(&u_ref[..n], u_prev);
             let fb = qp.solution().to_vec();
             let c_fb = qp.cost(&u_ref[..n], u_start, &fb);

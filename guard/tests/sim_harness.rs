@@ -258,3 +258,51 @@ fn a_bad_sweep_cell_is_named() {
     );
     assert!(Grid::load(&grid).is_err());
 }
+
+/// Issue 13, item 9: a guarded cycle's simulated t_c is the draw plus the guard's own work,
+/// by default a deterministic model (guard::sim::guard_compute), so runs stay reproducible.
+#[test]
+fn the_guards_own_compute_is_in_the_simulated_tc_and_deterministic() {
+    let short = |extra: &'static str| {
+        move |t: String| {
+            t.replace("laps = 3\n", "")
+                .replace("duration_s = 400.0", "duration_s = 3.0")
+                .replace("[guard.sim]\n", &format!("[guard.sim]\n{extra}"))
+        }
+    };
+    let keep = guard::sim::Keep {
+        traces: false,
+        csv: false,
+    };
+    let run = |extra: &'static str| {
+        let s = setup_with(short(extra)).unwrap();
+        guard::sim::run_mode(&s, Mode::Influence, keep)
+            .unwrap()
+            .summary
+    };
+    let none = run("guard_compute = \"none\"\n");
+    let model = run("");
+    assert_eq!(
+        model,
+        run("guard_compute = \"model\"\n"),
+        "model is the default"
+    );
+    assert_eq!(model, run(""), "and reproducible");
+    // Same draws, plus 27.8 us + 20 x 0.41 us (and 2.4 us per active-set step, if any).
+    let added_s = model.mean_compute_s - none.mean_compute_s;
+    assert!(
+        (36.0e-6 - 1e-7..60e-6).contains(&added_s),
+        "{} s per cycle",
+        added_s
+    );
+    // A model's coefficients are range-checked with their key.
+    let e = setup_with(short("guard_compute_model = { fixed_s = -1.0 }\n")).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("guard.sim.guard_compute_model.fixed_s"),
+        "{e}"
+    );
+    // Measured: the wall clock of GuardCore::plan, positive, not reproducible.
+    let measured = run("guard_compute = \"measured\"\n");
+    assert!(measured.mean_compute_s > none.mean_compute_s);
+}

@@ -33,6 +33,7 @@ use policy_example::unguarded::{policy_for, PolicyTable, UnguardedError};
 use policy_example::DrivingPolicy;
 use serde::{Deserialize, Serialize};
 
+use super::guard_compute::{GuardCompute, GuardComputeModel};
 use crate::core::{ConfigError, GuardConfig, PlanMode};
 
 /// One way of driving the scenario.
@@ -162,6 +163,12 @@ pub struct SimSettings {
     /// The modes `guard sim` runs when `--modes` is not given (default: [`Mode::DEFAULT`]),
     /// e.g. `modes = ["ideal", "unguarded", "constant", "influence", "no_shift"]`.
     pub modes: Option<Vec<Mode>>,
+    /// How the guard's own computation enters a guarded cycle's `t_c`: `"model"` (default, a
+    /// deterministic per-stage cost), `"measured"` (wall clock, not reproducible) or `"none"`
+    /// (the draw alone); see [`super::guard_compute`].
+    pub guard_compute: GuardCompute,
+    /// The per-stage costs of `guard_compute = "model"`.
+    pub guard_compute_model: GuardComputeModel,
 }
 
 impl Default for SimSettings {
@@ -177,6 +184,8 @@ impl Default for SimSettings {
             ideal_steering_rate_max_radps: 100.0,
             runoff_m: 10.0,
             modes: None,
+            guard_compute: GuardCompute::default(),
+            guard_compute_model: GuardComputeModel::default(),
         }
     }
 }
@@ -334,6 +343,7 @@ impl SimSetup {
         if let Some(p) = s.cycle_period_s {
             values.push(("guard.sim.cycle_period_s", p));
         }
+        values.extend(s.guard_compute_model.fields());
         crate::ranges::check_all(crate::ranges::SIM, &values).map_err(|e| SimError::Field {
             field: e.key.to_string(),
             reason: format!(

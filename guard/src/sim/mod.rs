@@ -9,6 +9,7 @@
 //! - [`plots`]: the PNG plots (paths on the track, lateral error over distance, measured vs
 //!   estimated computation time);
 //! - [`sweep`]: the robustness sweep over a grid of scenario variations;
+//! - [`guard_compute`]: the guard's own computation in the simulated `t_c`;
 //! - [`fault`]: faults injected into a run (`--fault KIND@T_S`);
 //! - [`killsweep`]: the policy killed at times spread over a lap, on several tracks.
 //!
@@ -18,6 +19,7 @@
 
 pub mod config;
 pub mod fault;
+pub mod guard_compute;
 pub mod killsweep;
 pub mod plots;
 pub mod report;

@@ -14,7 +14,9 @@
 //! 3. **a cycle starts** (no cycle computing and at least the cycle period since the last
 //!    start): the state is measured (with the scenario's seeded sensor noise) and the policy
 //!    (unguarded, ideal) or `GuardCore::plan` (guarded) computes; its computation time `t_c,k`
-//!    is the next draw of the scenario's delay model (0 in the ideal mode);
+//!    is the next draw of the scenario's delay model (0 in the ideal mode), for the guard plus
+//!    its own work (`[guard.sim] guard_compute`, by default a deterministic per-stage cost:
+//!    [`super::guard_compute`]);
 //! 4. **a sample** (every 1 ms): the true state is projected on the track for the events and
 //!    statistics; every `record_period_s` it is also kept for the CSV and the plots.
 //!
@@ -50,6 +52,7 @@ use crate::precompensator::{Precompensator, SinkError};
 
 use super::config::{Mode, SimError, SimSetup};
 use super::fault::{FaultKind, InjectedFault, STATE_JUMP_M};
+use super::guard_compute::GuardCompute;
 
 /// Detection and statistics sampling period (the plant's 1 kHz).
 const SAMPLE_NS: u64 = 1_000_000;
@@ -512,10 +515,8 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
                 // A hung policy: the cycle waits for it until its deadline.
                 tc_s = tc_s.max(cycle_deadline_ns as f64 * 1e-9);
             }
-            let tc_ns = secs_to_ns(tc_s);
+            let mut tc_ns = secs_to_ns(tc_s);
             cycles += 1;
-            tc_sum += tc_s;
-            tc_max = tc_max.max(tc_s);
             match &mut driver {
                 Driver::Direct { policy } => {
                     let mut a = policy.act(&state);
@@ -537,13 +538,24 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
                 }
                 Driver::Guard { core, clock, .. } => {
                     clock.set_ns(guard_ns(now_ns));
+                    let started = std::time::Instant::now();
                     let plan = core.plan(&state, clock);
+                    // The guard's own work is part of the cycle's t_c (super::guard_compute).
+                    let own_s = match setup.settings.guard_compute {
+                        GuardCompute::Model => setup.settings.guard_compute_model.cost_s(&plan),
+                        GuardCompute::Measured => started.elapsed().as_secs_f64(),
+                        GuardCompute::None => 0.0,
+                    };
+                    tc_ns += secs_to_ns(own_s);
+                    tc_s += own_s;
                     pending = Pending::Plan {
                         at_ns: now_ns + tc_ns,
                         plan: Box::new(plan),
                     };
                 }
             }
+            tc_sum += tc_s;
+            tc_max = tc_max.max(tc_s);
             next_cycle_ns = now_ns + period_ns;
             // A zero computation time commits at once, before anything else happens.
             if tc_ns == 0 && matches!(pending, Pending::Plan { .. }) {

@@ -6,7 +6,9 @@
 //! - [`binary`]: the path of a workspace binary, built on first use with the same cargo and
 //!   profile as the running test. `cargo test` only builds the binaries of the package under
 //!   test, and these tests live in their own package, so `cargo test --workspace` on a clean
-//!   target would otherwise find nothing to start.
+//!   target would otherwise find nothing to start. All workspace binaries are built in one
+//!   cargo call with the feature set `cargo test --workspace` resolves, so under that command
+//!   the binaries it already built are reused, not compiled a second time (see [`binary`]).
 //! - [`Proc`]: a spawned child with its stdout and stderr in files, signals, and a `Drop` that
 //!   kills it.
 //!
@@ -53,29 +55,51 @@ fn cargo() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("cargo"))
 }
 
-/// Builds `bin` of package `package` (once per test process; cargo's own lock serialises
-/// builds across processes) and returns the executable's path.
+/// Builds the workspace's binaries (once per test process; cargo's own lock serialises
+/// builds across processes) and returns the executable of `bin` in package `package`.
 ///
-/// Panics with cargo's output if the build fails.
+/// One call builds every workspace binary (`--workspace --bins`), so a test process needing
+/// the plant, the guard and the policy pays one cargo start, and `--examples` (the workspace
+/// has none) makes cargo resolve features with the dev-dependencies, exactly as
+/// `cargo test --workspace` does. Without it cargo unifies features over the normal
+/// dependencies only (proptest and criterion enable more features of shared crates), and every
+/// workspace crate would be compiled a second time, in a second feature set, under
+/// `cargo test --workspace`. Under `cargo test -p delayguard-tests` (a narrower feature set
+/// for the test itself) the binaries are still built in the workspace's set, so a later
+/// `cargo test --workspace` reuses them too.
+///
+/// Panics with cargo's output if the build fails or names no such executable.
 pub fn binary(package: &str, bin: &str) -> PathBuf {
-    static BUILT: OnceLock<Mutex<HashMap<(String, String), PathBuf>>> = OnceLock::new();
-    let built = BUILT.get_or_init(|| Mutex::new(HashMap::new()));
+    static BUILT: OnceLock<Mutex<Option<Executables>>> = OnceLock::new();
+    let built = BUILT.get_or_init(|| Mutex::new(None));
     // Held during the build: parallel tests wait for the first one instead of racing it.
     let mut built = built.lock().unwrap_or_else(|p| p.into_inner());
+    let executables = built.get_or_insert_with(build_all);
     let key = (package.to_owned(), bin.to_owned());
-    if let Some(p) = built.get(&key) {
-        return p.clone();
+    match executables.get(&key) {
+        Some(p) => p.clone(),
+        None => panic!(
+            "cargo built no binary {bin} in package {package}; built: {:?}",
+            executables.keys().collect::<Vec<_>>()
+        ),
     }
-    let path = build(package, bin);
-    built.insert(key, path.clone());
-    path
 }
 
-fn build(package: &str, bin: &str) -> PathBuf {
+/// Executables by (package, binary name).
+type Executables = HashMap<(String, String), PathBuf>;
+
+fn build_all() -> Executables {
     let profile = current_profile();
     let mut cmd = Command::new(cargo());
     cmd.current_dir(workspace_root())
-        .args(["build", "--bin", bin, "-p", package, "--profile", &profile])
+        .args([
+            "build",
+            "--workspace",
+            "--bins",
+            "--examples",
+            "--profile",
+            &profile,
+        ])
         .args(["--message-format", "json-render-diagnostics"])
         // A jobserver handed to the test process is not ours to pass on.
         .env_remove("CARGO_MAKEFLAGS")
@@ -89,27 +113,45 @@ fn build(package: &str, bin: &str) -> PathBuf {
     }
     let out = cmd
         .output()
-        .unwrap_or_else(|e| panic!("running {:?} to build {bin}: {e}", cargo()));
+        .unwrap_or_else(|e| panic!("running {:?} to build the binaries: {e}", cargo()));
     let stdout = String::from_utf8_lossy(&out.stdout);
     if !out.status.success() {
         panic!(
-            "building {bin} (-p {package}, profile {profile}) failed:\n{}",
+            "building the workspace binaries (profile {profile}) failed:\n{}",
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    // The executable is named in cargo's artifact message; this holds for any target dir,
+    // The executables are named in cargo's artifact messages; this holds for any target dir,
     // profile or target triple.
+    let mut executables = HashMap::new();
     for line in stdout.lines() {
         let Ok(msg) = serde_json::from_str::<serde_json::Value>(line) else {
             continue;
         };
-        if msg["reason"] == "compiler-artifact" && msg["target"]["name"] == bin {
-            if let Some(exe) = msg["executable"].as_str() {
-                return PathBuf::from(exe);
-            }
+        if msg["reason"] != "compiler-artifact" {
+            continue;
         }
+        let (Some(exe), Some(name)) = (msg["executable"].as_str(), msg["target"]["name"].as_str())
+        else {
+            continue;
+        };
+        let Some(package) = msg["package_id"].as_str().map(package_name) else {
+            continue;
+        };
+        executables.insert((package, name.to_owned()), PathBuf::from(exe));
     }
-    panic!("cargo built {bin} but named no executable:\n{stdout}");
+    executables
+}
+
+/// The package name in a cargo package id: `path+file:///dir/guard#0.1.0` names the package
+/// by its directory, `path+file:///dir/tests#delayguard-tests@0.1.0` (directory and package
+/// named differently) after the `#`.
+fn package_name(package_id: &str) -> String {
+    let (path, fragment) = package_id.rsplit_once('#').unwrap_or((package_id, ""));
+    match fragment.split_once('@') {
+        Some((name, _version)) => name.to_owned(),
+        None => path.rsplit('/').next().unwrap_or(path).to_owned(),
+    }
 }
 
 /// The `plant` binary.
@@ -345,5 +387,23 @@ pub fn wait_for<T>(
             return None;
         }
         std::thread::sleep(poll);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::package_name;
+
+    #[test]
+    fn package_names_are_read_from_both_package_id_forms() {
+        assert_eq!(package_name("path+file:///work/x/guard#0.1.0"), "guard");
+        assert_eq!(
+            package_name("path+file:///work/x/tests#delayguard-tests@0.1.0"),
+            "delayguard-tests"
+        );
+        assert_eq!(
+            package_name("registry+https://example.org/index#serde@1.0.230"),
+            "serde"
+        );
     }
 }

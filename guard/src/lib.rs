@@ -36,3 +36,4 @@ pub mod sim;
 pub mod state_check;
 pub mod step_response_qp;
 pub mod watchdog;
+pub mod world;

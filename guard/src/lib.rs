@@ -26,6 +26,7 @@ pub mod mlp_policy;
 pub mod model_monitor;
 pub mod plan_a;
 pub mod plan_buffer;
+pub mod planning;
 pub mod policy;
 pub mod precompensator;
 pub mod ranges;

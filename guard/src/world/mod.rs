@@ -13,6 +13,7 @@
 pub mod geometry;
 pub mod lead;
 pub mod path;
+pub mod plot;
 
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};

@@ -145,3 +145,84 @@ mod tests {
         assert_eq!(p.resampled(0.5).len(), 23);
     }
 }
+
+/// Read a path CSV: rows `x_m, y_m[, yaw_rad]`, `#` comment lines skipped (the format of
+/// `guard/data/exp_a/reference_path.csv`). A missing yaw is taken from the next point.
+pub fn read_path_csv(path: &std::path::Path) -> Result<Vec<Pose2>, PathError> {
+    let text = std::fs::read_to_string(path).map_err(|e| PathError::Invalid {
+        field: "file",
+        why: format!("{}: {e}", path.display()),
+    })?;
+    parse_path_csv(&text)
+}
+
+/// [`read_path_csv`] on text.
+pub fn parse_path_csv(text: &str) -> Result<Vec<Pose2>, PathError> {
+    let mut out: Vec<(f64, f64, Option<f64>)> = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let v: Result<Vec<f64>, _> = line.split(',').map(|c| c.trim().parse::<f64>()).collect();
+        let v = v.map_err(|e| PathError::Invalid {
+            field: "row",
+            why: format!("line {}: {e}", i + 1),
+        })?;
+        if !(v.len() == 2 || v.len() == 3) || v.iter().any(|x| !x.is_finite()) {
+            return Err(PathError::Invalid {
+                field: "row",
+                why: format!("line {}: want 2 or 3 finite numbers", i + 1),
+            });
+        }
+        out.push((v[0], v[1], v.get(2).copied()));
+    }
+    if out.len() < 2 {
+        return Err(PathError::Invalid {
+            field: "rows",
+            why: "fewer than two points".into(),
+        });
+    }
+    let n = out.len();
+    Ok((0..n)
+        .map(|i| {
+            let (x, y, yaw) = out[i];
+            let yaw = yaw.unwrap_or_else(|| {
+                let (a, b) = if i + 1 < n { (i, i + 1) } else { (i - 1, i) };
+                (out[b].1 - out[a].1).atan2(out[b].0 - out[a].0)
+            });
+            Pose2::new(x, y, yaw)
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod csv_tests {
+    use super::*;
+    use crate::world::exp_a_box;
+
+    /// The authors' Experiment A path as bundled: 91 points 0.5 m apart, 44.9 m, closest
+    /// point 2.43 m from the box (the figures of the data README).
+    #[test]
+    fn bundled_exp_a_reference_path() {
+        let p = read_path_csv(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/exp_a/reference_path.csv"),
+        )
+        .unwrap();
+        assert_eq!(p.len(), 91);
+        let line = Polyline::new(&p.iter().map(|q| [q.x_m, q.y_m]).collect::<Vec<_>>()).unwrap();
+        assert!((line.length_m() - 44.9).abs() < 0.05, "{}", line.length_m());
+        let b = exp_a_box().polygon().unwrap();
+        let clear = p
+            .iter()
+            .map(|q| b.nearest_point(&q.position()).1)
+            .fold(f64::INFINITY, f64::min);
+        assert!((clear - 2.43).abs() < 0.005, "{clear}");
+        assert!(parse_path_csv("1,2\n3,x\n")
+            .unwrap_err()
+            .to_string()
+            .contains("line 2"));
+        let two = parse_path_csv("# c\n0,0\n1,1\n").unwrap();
+        assert!((two[1].yaw_rad - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
+    }
+}

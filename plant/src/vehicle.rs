@@ -295,6 +295,28 @@ impl VehicleParams {
         (w * self.lr_m / l, w * self.lf_m / l)
     }
 
+    /// Axle cornering stiffnesses `(C_f, C_r) = mu F_zi (B C D)_i` at the static loads, N/rad.
+    pub fn cornering_stiffnesses_n_per_rad(&self) -> (f64, f64) {
+        let (fzf, fzr) = self.static_axle_loads_n();
+        (
+            self.mu * fzf * self.front_tire.normalised_cornering_stiffness_per_rad(),
+            self.mu * fzr * self.rear_tire.normalised_cornering_stiffness_per_rad(),
+        )
+    }
+
+    /// Time constant of the lateral-velocity (body slip) response of the linear single-track
+    /// model at `speed_mps`, `m v / (C_f + C_r)`, s: how long the tyres take to build the side
+    /// force a steering change asks for. It grows with speed; a controller tuned for a quick
+    /// car meets a slower response on a car with softer tyres per unit mass. The kinematic
+    /// model responds at once: 0.
+    pub fn lateral_response_time_s(&self, speed_mps: f64) -> f64 {
+        if self.model == ModelKind::Kinematic {
+            return 0.0;
+        }
+        let (cf, cr) = self.cornering_stiffnesses_n_per_rad();
+        self.mass_kg * speed_mps.abs() / (cf + cr)
+    }
+
     /// Steady-state lateral acceleration the tyres can hold, `mu g min(D_f, D_r)`, m/s^2.
     pub fn max_lateral_accel_mps2(&self) -> f64 {
         self.mu * GRAVITY_MPS2 * self.front_tire.d.min(self.rear_tire.d)
@@ -438,6 +460,20 @@ impl VehicleParams {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lateral_response_time_closed_form() {
+        // m v / (C_f + C_r) with C_i = mu F_zi B_i C_i D_i: the race car at 75 m/s.
+        let p = VehicleParams::race_car();
+        let (fzf, fzr) = p.static_axle_loads_n();
+        let c = p.mu * (fzf * 11.0 * 1.9 * 1.0 + fzr * 13.0 * 1.9 * 1.1);
+        assert!((p.lateral_response_time_s(75.0) - 800.0 * 75.0 / c).abs() < 1e-12);
+        assert!((0.19..0.21).contains(&p.lateral_response_time_s(75.0)));
+        // Softer tyres per unit mass: the Prius responds about 1.6 times slower.
+        let prius = VehicleParams::prius().lateral_response_time_s(75.0);
+        assert!(prius > 1.5 * p.lateral_response_time_s(75.0), "{prius}");
+        assert_eq!(VehicleParams::kinematic().lateral_response_time_s(75.0), 0.0);
+    }
 
     #[test]
     fn presets_are_valid() {

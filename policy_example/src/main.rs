@@ -113,6 +113,11 @@ struct ServeArgs {
     /// The run's domain (the `<domain>` in every service name).
     #[arg(long)]
     domain: String,
+    /// The plant's vehicle preset (prius, race_car, kinematic): the speed profile and the
+    /// steering are fitted to it (`PolicyConfig::fit_to_vehicle`). Without it the net runs with
+    /// the configuration stored in its weights file (tuned for the race car).
+    #[arg(long)]
+    vehicle: Option<String>,
     /// How to wait for queries: busy (lowest latency, one core at 100%) or event.
     #[arg(long, default_value = "busy")]
     wake: Wake,
@@ -399,7 +404,19 @@ fn run_unguarded(path: &Path, t_a: Option<f64>, compute: Option<f64>) -> Result<
 fn run_serve(args: ServeArgs) -> Result<()> {
     let file = load_weights(&args.weights)?;
     let track = load_track(&args.track)?;
-    let policy = DrivingPolicy::try_new(file.mlp, track, file.policy)
+    let cfg = match &args.vehicle {
+        Some(preset) => {
+            let vehicle = plant::vehicle::VehicleParams::preset(preset)?;
+            let trained = file
+                .training
+                .as_ref()
+                .map(|t| t.vehicle)
+                .unwrap_or_default();
+            file.policy.fit_to_vehicle(&trained, &vehicle)
+        }
+        None => file.policy,
+    };
+    let policy = DrivingPolicy::try_new(file.mlp, track, cfg)
         .with_context(|| format!("weights {}", args.weights))?;
     let extra_latency = args
         .extra_latency

@@ -24,7 +24,9 @@
 use std::path::Path;
 
 use ipc_schema::VehicleState;
+use plant::kinematic::KinematicParams;
 use plant::track::Track;
+use plant::vehicle::{ModelKind, VehicleParams};
 use serde::{Deserialize, Serialize};
 
 use crate::course::{Course, Observation};
@@ -70,7 +72,27 @@ pub struct PolicyConfig {
     pub steering_limit_rad: f64,
     /// Half window of the curvature average the speed profile uses, m.
     pub profile_curvature_half_window_m: f64,
+    /// The driven car's `L / C_r` over the training car's, when they differ
+    /// ([`PolicyConfig::fit_to_vehicle`]). By Eq. (1) the steering angle of a path curvature
+    /// `kappa` is `atan(kappa L / C_r)`, so the net's angle, meant for the training car, becomes
+    /// `atan(ratio tan(delta_net))`: the same curvature on this car. `None` (the default, left
+    /// out of weights files) is the training car itself.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steering_geometry_ratio: Option<f64>,
 }
+
+/// Longest lateral response time of a vehicle (`VehicleParams::lateral_response_time_s`) at
+/// which [`PolicyConfig::fit_to_vehicle`] lets the committed nets drive, s. The nets were tuned
+/// on the race car up to their 75 m/s cap, where its response time is 0.20 s; the Prius (half
+/// the cornering stiffness per unit mass) drives the speedway oval delay-free at 53 m/s
+/// (0.29 s) but starts to weave out of a 400 m turn at 55.7 m/s (0.30 s). 0.25 s keeps a
+/// margin below that (the Prius: 46 m/s).
+pub const MAX_LATERAL_RESPONSE_TIME_S: f64 = 0.25;
+
+/// Share of a vehicle's limits (tyre friction `mu g min(D_f, D_r)`, brakes) that
+/// [`PolicyConfig::fit_to_vehicle`] lets the speed profile use: the committed nets' own
+/// 14 m/s^2 is 0.9 of the race car's 15.7 m/s^2.
+pub const VEHICLE_LIMIT_MARGIN: f64 = 0.9;
 
 impl Default for PolicyConfig {
     /// The primary net's configuration: the paper's Experiment C at 75 m/s on the `race_car`
@@ -88,11 +110,53 @@ impl Default for PolicyConfig {
             lookahead_time_s: 0.12,
             steering_limit_rad: 0.4,
             profile_curvature_half_window_m: 5.0,
+            steering_geometry_ratio: None,
         }
     }
 }
 
 impl PolicyConfig {
+    /// This configuration for driving `vehicle` with a net trained on `trained` (Eq. (1)
+    /// parameters; a weights file's `training.vehicle`, the paper's `L = 3 m`, `C_r = 1` when
+    /// it has none). Never asks more than the car can give:
+    ///
+    /// - cornering at most [`VEHICLE_LIMIT_MARGIN`] of the tyres' friction limit
+    ///   (`VehicleParams::max_lateral_accel_mps2`; the kinematic model has no tyres, so no
+    ///   friction limit is imposed on it);
+    /// - braking at most that share of the weaker of the brakes and the tyres' friction;
+    /// - accelerating at most what the powertrain delivers;
+    /// - the speed cap at most the speed where the car's lateral response time reaches
+    ///   [`MAX_LATERAL_RESPONSE_TIME_S`] (a car with soft tyres for its mass weaves under the
+    ///   nets' short look-ahead above it);
+    /// - steering mapped to the car's geometry ([`PolicyConfig::steering_geometry_ratio`]).
+    ///
+    /// Limits already below the car's are kept, so a car at least as capable as the one the
+    /// net was tuned for (the race car) is driven exactly as before. The features and the net
+    /// are untouched: the speed profile and the steering map are not learnt.
+    pub fn fit_to_vehicle(&self, trained: &KinematicParams, vehicle: &VehicleParams) -> Self {
+        let mut c = self.clone();
+        let friction_mps2 = match vehicle.model {
+            ModelKind::Dynamic => vehicle.max_lateral_accel_mps2(),
+            ModelKind::Kinematic => f64::INFINITY,
+        };
+        if let Some(a) = c.lateral_accel_limit_mps2 {
+            c.lateral_accel_limit_mps2 = Some(a.min(VEHICLE_LIMIT_MARGIN * friction_mps2));
+        }
+        c.decel_limit_mps2 = c
+            .decel_limit_mps2
+            .min(VEHICLE_LIMIT_MARGIN * vehicle.brake_max_mps2.min(friction_mps2));
+        c.accel_limit_mps2 = c.accel_limit_mps2.min(vehicle.accel_max_mps2);
+        let tau_per_mps = vehicle.lateral_response_time_s(1.0);
+        if tau_per_mps > 0.0 {
+            c.target_speed_mps = c
+                .target_speed_mps
+                .min(MAX_LATERAL_RESPONSE_TIME_S / tau_per_mps);
+        }
+        let ratio = (vehicle.wheelbase_m() / vehicle.c_r) / (trained.wheelbase_m / trained.c_r);
+        c.steering_geometry_ratio = ((ratio - 1.0).abs() > 1e-12).then_some(ratio);
+        c
+    }
+
     /// The configuration a builtin net was trained with.
     pub fn builtin(name: &str) -> Result<Self, PolicyError> {
         Ok(weights::builtin_file(name)?.policy)
@@ -135,6 +199,9 @@ impl PolicyConfig {
             "profile_curvature_half_window_m",
             self.profile_curvature_half_window_m,
         )?;
+        if let Some(r) = self.steering_geometry_ratio {
+            positive("steering_geometry_ratio", r)?;
+        }
         Ok(())
     }
 }
@@ -244,8 +311,14 @@ impl DrivingPolicy {
 pub(crate) fn act_with(mlp: &Mlp, course: &Course, state: &VehicleState) -> Action {
     let obs = course.observe(state.x_m, state.y_m, state.yaw_rad, state.speed_mps);
     let cfg = course.config();
+    let net_rad = cfg.steering_limit_rad * mlp.forward(&obs.features);
+    let steering_rad = match cfg.steering_geometry_ratio {
+        // |net_rad| < steering_limit_rad < pi/2, so tan is finite.
+        Some(r) => (r * net_rad.tan()).atan(),
+        None => net_rad,
+    };
     Action {
-        steering_rad: cfg.steering_limit_rad * mlp.forward(&obs.features),
+        steering_rad,
         accel_mps2: speed_command(cfg, &obs, state.speed_mps),
     }
 }
@@ -256,4 +329,76 @@ pub fn speed_command(cfg: &PolicyConfig, obs: &Observation, speed_mps: f64) -> f
     let feed_forward = v * obs.speed_ref_slope_per_s;
     let a = feed_forward + cfg.speed_gain_per_s * (obs.speed_ref_mps - speed_mps);
     a.clamp(-cfg.decel_limit_mps2, cfg.accel_limit_mps2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fitting_to_the_race_car_changes_nothing() {
+        // The committed nets were tuned for the race car: fitting must leave them as they are,
+        // so every race-car result is unchanged.
+        for name in crate::weights::BUILTIN_NAMES {
+            let file = weights::builtin_file(name).unwrap();
+            let trained = file.training.as_ref().map(|t| t.vehicle).unwrap_or_default();
+            let fitted = file
+                .policy
+                .fit_to_vehicle(&trained, &VehicleParams::race_car());
+            assert_eq!(fitted, file.policy, "{name}");
+        }
+    }
+
+    #[test]
+    fn fitting_to_the_prius_stays_within_its_limits() {
+        let p = VehicleParams::prius();
+        let c = PolicyConfig::default().fit_to_vehicle(&KinematicParams::default(), &p);
+        let a_lat = c.lateral_accel_limit_mps2.unwrap();
+        assert!((a_lat - VEHICLE_LIMIT_MARGIN * p.max_lateral_accel_mps2()).abs() < 1e-12);
+        assert!((c.decel_limit_mps2 - VEHICLE_LIMIT_MARGIN * p.brake_max_mps2).abs() < 1e-12);
+        assert_eq!(c.accel_limit_mps2, p.accel_max_mps2);
+        let cap = c.target_speed_mps;
+        assert!((p.lateral_response_time_s(cap) - MAX_LATERAL_RESPONSE_TIME_S).abs() < 1e-12);
+        assert!((40.0..50.0).contains(&cap), "{cap}");
+        let ratio = c.steering_geometry_ratio.unwrap();
+        assert!((ratio - p.wheelbase_m() / 3.0).abs() < 1e-12);
+        c.validate().unwrap();
+        // The kinematic model has no tyres: no friction limit is imposed, the brakes still are.
+        let k = VehicleParams::kinematic();
+        let ck = PolicyConfig::default().fit_to_vehicle(&KinematicParams::default(), &k);
+        assert_eq!(ck.lateral_accel_limit_mps2, Some(14.0));
+        assert_eq!(ck.steering_geometry_ratio, None);
+    }
+
+    #[test]
+    fn steering_map_gives_the_training_cars_curvature() {
+        // Eq. (1): kappa = tan(delta) C_r / L. The mapped angle on the driven car must give the
+        // curvature the net's angle gives the training car.
+        let track = Track::builtin("handling_track").unwrap();
+        let file = weights::builtin_file("mlp").unwrap();
+        let trained = KinematicParams::default();
+        let p = VehicleParams::prius();
+        let plain = DrivingPolicy::new(file.mlp.clone(), track.clone(), file.policy.clone());
+        let fitted = DrivingPolicy::new(
+            file.mlp,
+            track.clone(),
+            file.policy.fit_to_vehicle(&trained, &p),
+        );
+        let mut worst = 0.0_f64;
+        for i in 0..200 {
+            let s_m = i as f64 * track.length_m() / 200.0;
+            let (x, y, yaw) = track.point_at(s_m);
+            let state = VehicleState {
+                x_m: x + 0.3 * (i % 3) as f64,
+                y_m: y,
+                yaw_rad: yaw + 0.02 * (i % 5) as f64,
+                speed_mps: 10.0,
+                ..VehicleState::default()
+            };
+            let k_trained = plain.act(&state).steering_rad.tan() * trained.c_r / trained.wheelbase_m;
+            let k_prius = fitted.act(&state).steering_rad.tan() * p.c_r / p.wheelbase_m();
+            worst = worst.max((k_trained - k_prius).abs());
+        }
+        assert!(worst < 1e-12, "{worst}");
+    }
 }

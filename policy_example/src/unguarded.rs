@@ -40,6 +40,16 @@ pub struct PolicyTable {
     /// profile (conflicts with `lateral_accel_limit_mps2`).
     #[serde(default)]
     pub constant_speed: bool,
+    /// Fit the net's speed profile and steering to the scenario's vehicle
+    /// ([`crate::PolicyConfig::fit_to_vehicle`]): the default, so that the delay-free policy
+    /// drives every vehicle. `false` keeps the configuration stored with the weights (the car
+    /// the net was tuned for), e.g. to put a car with less grip beyond what the policy asks.
+    #[serde(default = "default_fit")]
+    pub fit_to_vehicle: bool,
+}
+
+fn default_fit() -> bool {
+    true
 }
 
 fn default_weights() -> String {
@@ -57,6 +67,7 @@ impl Default for PolicyTable {
             control_period_s: default_period(),
             lateral_accel_limit_mps2: None,
             constant_speed: false,
+            fit_to_vehicle: true,
         }
     }
 }
@@ -91,8 +102,9 @@ impl PolicyTable {
 }
 
 /// The policy a scenario asks for: the `[policy]` weights on the scenario's track, with the
-/// scenario's `target_speed_mps` as the speed cap (the other settings are the ones the net was
-/// trained with).
+/// scenario's `target_speed_mps` as the speed cap, fitted to the scenario's vehicle unless
+/// `fit_to_vehicle = false` ([`crate::PolicyConfig::fit_to_vehicle`]), then the table's own
+/// settings (an explicit `lateral_accel_limit_mps2` wins over the fitted one).
 pub fn policy_for(sc: &Scenario, table: &PolicyTable) -> Result<DrivingPolicy, UnguardedError> {
     let track = sc.load_track()?;
     let file = if crate::weights::BUILTIN_NAMES.contains(&table.weights.as_str()) {
@@ -104,8 +116,17 @@ pub fn policy_for(sc: &Scenario, table: &PolicyTable) -> Result<DrivingPolicy, U
         field: "policy.weights".into(),
         message: e.to_string(),
     })?;
-    let mut cfg = file.policy;
+    let mut cfg = file.policy.clone();
     cfg.target_speed_mps = sc.target_speed_mps;
+    if table.fit_to_vehicle {
+        let vehicle = sc.vehicle.params().map_err(ScenarioError::from)?;
+        let trained = file
+            .training
+            .as_ref()
+            .map(|t| t.vehicle)
+            .unwrap_or_default();
+        cfg = cfg.fit_to_vehicle(&trained, &vehicle);
+    }
     if let Some(a) = table.lateral_accel_limit_mps2 {
         cfg.lateral_accel_limit_mps2 = Some(a);
     }

@@ -472,7 +472,10 @@ mod tests {
         // Softer tyres per unit mass: the Prius responds about 1.6 times slower.
         let prius = VehicleParams::prius().lateral_response_time_s(75.0);
         assert!(prius > 1.5 * p.lateral_response_time_s(75.0), "{prius}");
-        assert_eq!(VehicleParams::kinematic().lateral_response_time_s(75.0), 0.0);
+        assert_eq!(
+            VehicleParams::kinematic().lateral_response_time_s(75.0),
+            0.0
+        );
     }
 
     #[test]

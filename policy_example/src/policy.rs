@@ -341,7 +341,11 @@ mod tests {
         // so every race-car result is unchanged.
         for name in crate::weights::BUILTIN_NAMES {
             let file = weights::builtin_file(name).unwrap();
-            let trained = file.training.as_ref().map(|t| t.vehicle).unwrap_or_default();
+            let trained = file
+                .training
+                .as_ref()
+                .map(|t| t.vehicle)
+                .unwrap_or_default();
             let fitted = file
                 .policy
                 .fit_to_vehicle(&trained, &VehicleParams::race_car());
@@ -395,7 +399,8 @@ mod tests {
                 speed_mps: 10.0,
                 ..VehicleState::default()
             };
-            let k_trained = plain.act(&state).steering_rad.tan() * trained.c_r / trained.wheelbase_m;
+            let k_trained =
+                plain.act(&state).steering_rad.tan() * trained.c_r / trained.wheelbase_m;
             let k_prius = fitted.act(&state).steering_rad.tan() * p.c_r / p.wheelbase_m();
             worst = worst.max((k_trained - k_prius).abs());
         }

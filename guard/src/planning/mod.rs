@@ -3,8 +3,10 @@
 //!
 //! - [`dubins`]: shortest bounded-curvature forward paths (analytic expansion, heuristic).
 //! - [`hybrid_astar`]: Dolgov et al. (2008) hybrid A*.
+//! - [`frenet`]: Werling et al. (2010) Frenet-frame candidates, replanned each cycle.
 
 pub mod dubins;
+pub mod frenet;
 pub mod hybrid_astar;
 
 use crate::world::geometry::Pose2;

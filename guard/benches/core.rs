@@ -21,6 +21,9 @@
 //! global allocator), e.g.
 //!
 //! `cargo bench -p guard --bench core`
+//!
+//! `cargo bench -p guard --bench core -- --export-qp FILE` instead writes the QP cases' problems
+//! (dense form), answers and times as JSON for the OSQP side-by-side, `bench/osqp_compare.py`.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
@@ -114,22 +117,97 @@ fn qp_for(n: usize, clarabel: bool) -> StepResponseQp {
     }
 }
 
-/// One solve of a case: the reference for call `i`, `u_start`, the first range.
-fn qp_solve(qp: &mut StepResponseQp, case: Case, i: u64, u_ref: &mut [f64]) -> QpReport {
+/// The inputs of call `i` of a case: writes the reference into `u_ref`, returns `u_start`
+/// and the first slot's range (`solve(u_ref, 0.01, 0.02)` for the issue's reference is this
+/// range around the previous command 0.02).
+fn case_inputs(qp: &StepResponseQp, case: Case, i: u64, u_ref: &mut [f64]) -> (f64, f64, f64) {
     let n = u_ref.len();
-    if case == Case::Free {
-        reference(i, n, u_ref);
-        u_ref.iter_mut().for_each(|v| *v *= 0.25);
-        qp.solve(black_box(u_ref), 0.01, 0.02).unwrap()
-    } else if case == Case::Active {
-        reference_active(i, n, u_ref);
-        let prev = 0.25 * (i as f64 * 0.37).sin();
-        qp.solve_with_first_range(black_box(u_ref), prev, prev - 0.08, prev + 0.08)
-            .unwrap()
-    } else {
-        reference(i, n, u_ref);
-        qp.solve(black_box(u_ref), 0.01, 0.02).unwrap()
+    let step = qp.params().max_step_rad();
+    match case {
+        Case::Issue => {
+            reference(i, n, u_ref);
+            (0.01, 0.02 - step, 0.02 + step)
+        }
+        Case::Free => {
+            reference(i, n, u_ref);
+            u_ref.iter_mut().for_each(|v| *v *= 0.25);
+            (0.01, 0.02 - step, 0.02 + step)
+        }
+        Case::Active => {
+            reference_active(i, n, u_ref);
+            let prev = 0.25 * (i as f64 * 0.37).sin();
+            (prev, prev - 0.08, prev + 0.08)
+        }
     }
+}
+
+/// One solve of a case (call `i`).
+fn qp_solve(qp: &mut StepResponseQp, case: Case, i: u64, u_ref: &mut [f64]) -> QpReport {
+    let (u_start, lo, hi) = case_inputs(qp, case, i, u_ref);
+    qp.solve_with_first_range(black_box(u_ref), u_start, lo, hi)
+        .unwrap()
+}
+
+/// Calls per case written by `--export-qp`.
+const EXPORT_CALLS: u64 = 5_000;
+
+/// `--export-qp FILE`: the first [`EXPORT_CALLS`] problems of each `qp/{solve,free,active}_n*`
+/// case in the dense form ([`StepResponseQp::dense_problem`]), with this solver's answers and
+/// its time per call (the sequence solved twice, the second pass timed), as JSON for
+/// `bench/osqp_compare.py`, so another solver solves exactly the problems timed here.
+fn export_qp(path: &str) {
+    let mut cases = Vec::new();
+    for (name, clarabel, case) in QP_CASES {
+        if clarabel {
+            continue;
+        }
+        for n in [8, 20] {
+            let mut qp = qp_for(n, false);
+            let mut u_ref = vec![0.0; n];
+            let mut calls = Vec::with_capacity(EXPORT_CALLS as usize);
+            let mut fixed = None;
+            for i in 0..EXPORT_CALLS {
+                let (u_start, lo, hi) = case_inputs(&qp, case, i, &mut u_ref);
+                let d = qp.dense_problem(&u_ref, u_start, lo, hi).unwrap();
+                let r = qp.solve_with_first_range(&u_ref, u_start, lo, hi).unwrap();
+                calls.push(serde_json::json!({
+                    "linear": d.linear,
+                    "first_lower": d.lower[0],
+                    "first_upper": d.upper[0],
+                    "solution": qp.solution(),
+                    "active_bounds": r.active_bounds,
+                    "path": format!("{:?}", r.path),
+                }));
+                fixed.get_or_insert(d);
+            }
+            let mut times_ns = Vec::with_capacity(EXPORT_CALLS as usize);
+            for i in 0..EXPORT_CALLS {
+                let t = Instant::now();
+                black_box(qp_solve(&mut qp, case, i, &mut u_ref));
+                times_ns.push(t.elapsed().as_nanos() as u64);
+            }
+            let d = fixed.expect("at least one call");
+            cases.push(serde_json::json!({
+                "name": format!("{name}_n{n}"),
+                "horizon": n,
+                "params": format!("{:?}", qp.params()),
+                "hessian": d.hessian,
+                "constraints": d.constraints,
+                "lower": d.lower,
+                "upper": d.upper,
+                "calls": calls,
+                "rust_time_ns": times_ns,
+            }));
+        }
+    }
+    let doc = serde_json::json!({
+        "source": "cargo bench -p guard --bench core -- --export-qp FILE",
+        "form": "min 1/2 u'Hu + c'u s.t. lower <= A u <= upper (guard::step_response_qp::DenseQp); per call: c and the first row's bounds",
+        "cases": cases,
+    });
+    std::fs::write(path, serde_json::to_string(&doc).unwrap())
+        .unwrap_or_else(|e| panic!("writing {path}: {e}"));
+    println!("wrote {path}");
 }
 
 /// A car driving along the track centre with a lateral wobble, stamped `now`.
@@ -329,6 +407,12 @@ criterion_group! {
 }
 
 fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "--export-qp") {
+        let path = args.get(i + 1).expect("--export-qp FILE");
+        export_qp(path);
+        return;
+    }
     benches();
     Criterion::default().configure_from_args().final_summary();
     report_percentiles();

@@ -156,6 +156,27 @@ pub struct QpReport {
     pub cost: f64,
 }
 
+/// The Plan-B QP of one solve in the fast path's dense form ([`StepResponseQp::dense_problem`]):
+/// `min_u ½ uᵀ H u + cᵀ u` subject to `lower <= A u <= upper`, with `H = Q_ac GᵀG + R_ac I` and
+/// `c = Q_ac Gᵀ (g u_0 - û)` (module docs, "Solving it": half the Eq. 5 cost up to a constant, so
+/// the same minimiser). The rows of `A` are `u_1..u_N` (`u_1` in the first slot's range, the
+/// others in `±δ_max`), then `u_{i+1} - u_i` for `i = 1..N-1` in `±rate_max dt`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DenseQp {
+    /// `N`.
+    pub horizon: usize,
+    /// `H`, row-major `N x N`.
+    pub hessian: Vec<f64>,
+    /// `c`, length `N`.
+    pub linear: Vec<f64>,
+    /// `A`, row-major `(2N - 1) x N`.
+    pub constraints: Vec<f64>,
+    /// Lower bounds of the rows of `A`, radians.
+    pub lower: Vec<f64>,
+    /// Upper bounds of the rows of `A`, radians.
+    pub upper: Vec<f64>,
+}
+
 impl QpParams {
     pub fn validate(&self) -> Result<(), QpError> {
         let bad = |field, value: f64, why| Err(QpError::Param { field, value, why });
@@ -318,20 +339,8 @@ impl StepResponseQp {
     /// solve goes to clarabel.
     fn factor_hessian(&mut self) {
         let n = self.params.horizon;
-        let (q, r) = (self.params.q_ac, self.params.r_ac);
         let mut h = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..=i {
-                // (GᵀG)_ij = Σ_k G_ki G_kj, G lower triangular: k >= max(i, j) = i.
-                let mut s = 0.0;
-                for k in i..n {
-                    s += self.g_mat[k * n + i] * self.g_mat[k * n + j];
-                }
-                let v = q * s + if i == j { r } else { 0.0 };
-                h[i * n + j] = v;
-                h[j * n + i] = v;
-            }
-        }
+        fill_hessian(&self.params, &self.g_mat, &mut h);
         let mut dual = self.dual.take().unwrap_or_else(|| DualActiveSet::new(n));
         match dual.factor(&h) {
             Ok(()) => self.dual = Some(dual),
@@ -482,18 +491,15 @@ impl StepResponseQp {
             return None;
         }
         let started = std::time::Instant::now();
-        let n = self.params.horizon;
-        // c = Q Gᵀ (g u_0 - û).
-        for k in 0..n {
-            self.resid[k] = self.g_free[k] * u_start_rad - u_ref[k];
-        }
-        for j in 0..n {
-            let mut s = 0.0;
-            for k in j..n {
-                s += self.g_mat[k * n + j] * self.resid[k];
-            }
-            self.c[j] = self.params.q_ac * s;
-        }
+        fill_linear_term(
+            &self.params,
+            &self.g_mat,
+            &self.g_free,
+            u_ref,
+            u_start_rad,
+            &mut self.resid,
+            &mut self.c,
+        );
         let bounds = Bounds {
             first_lo: lo,
             first_hi: hi,
@@ -590,6 +596,61 @@ impl StepResponseQp {
         c
     }
 
+    /// The problem [`StepResponseQp::solve_with_first_range`] solves for these arguments, in the
+    /// dense form of the fast path, for other solvers to solve the same problem
+    /// (`cargo bench -p guard --bench core -- --export-qp FILE`, `bench/osqp_compare.py`).
+    /// Same validation and first-range handling as the solve.
+    pub fn dense_problem(
+        &self,
+        u_ref: &[f64],
+        u_start_rad: f64,
+        first_lo_rad: f64,
+        first_hi_rad: f64,
+    ) -> Result<DenseQp, QpError> {
+        let n = self.params.horizon;
+        if u_ref.len() != n {
+            return Err(QpError::ReferenceLength {
+                got: u_ref.len(),
+                want: n,
+            });
+        }
+        let (lo, hi) = self.first_range(first_lo_rad, first_hi_rad);
+        let mut hessian = vec![0.0; n * n];
+        fill_hessian(&self.params, &self.g_mat, &mut hessian);
+        let (mut resid, mut linear) = (vec![0.0; n], vec![0.0; n]);
+        fill_linear_term(
+            &self.params,
+            &self.g_mat,
+            &self.g_free,
+            u_ref,
+            u_start_rad,
+            &mut resid,
+            &mut linear,
+        );
+        let rows = 2 * n - 1;
+        let (max, step) = (self.params.steering_max_rad, self.params.max_step_rad());
+        let mut constraints = vec![0.0; rows * n];
+        let (mut lower, mut upper) = (vec![0.0; rows], vec![0.0; rows]);
+        for i in 0..n {
+            constraints[i * n + i] = 1.0;
+            (lower[i], upper[i]) = if i == 0 { (lo, hi) } else { (-max, max) };
+        }
+        for i in 1..n {
+            let row = n + i - 1;
+            constraints[row * n + i] = 1.0;
+            constraints[row * n + i - 1] = -1.0;
+            (lower[row], upper[row]) = (-step, step);
+        }
+        Ok(DenseQp {
+            horizon: n,
+            hessian,
+            linear,
+            constraints,
+            lower,
+            upper,
+        })
+    }
+
     /// `û` clipped into the steering and rate bounds slot by slot (a feasible point of the QP;
     /// used when the solver fails).
     pub fn feasible_fallback(&mut self, u_ref: &[f64], u_prev_rad: f64) {
@@ -672,6 +733,46 @@ fn fill_g(p: &QpParams, g: &mut [f64], g_free: &mut [f64]) {
                 0.0
             };
         }
+    }
+}
+
+/// `H = Q_ac GᵀG + R_ac I` (row-major `N x N`) of the dense form.
+fn fill_hessian(p: &QpParams, g_mat: &[f64], h: &mut [f64]) {
+    let n = p.horizon;
+    for i in 0..n {
+        for j in 0..=i {
+            // (GᵀG)_ij = Σ_k G_ki G_kj, G lower triangular: k >= max(i, j) = i.
+            let mut s = 0.0;
+            for k in i..n {
+                s += g_mat[k * n + i] * g_mat[k * n + j];
+            }
+            let v = p.q_ac * s + if i == j { p.r_ac } else { 0.0 };
+            h[i * n + j] = v;
+            h[j * n + i] = v;
+        }
+    }
+}
+
+/// `c = Q_ac Gᵀ (g u_0 - û)` of the dense form; `resid` receives `g u_0 - û`.
+fn fill_linear_term(
+    p: &QpParams,
+    g_mat: &[f64],
+    g_free: &[f64],
+    u_ref: &[f64],
+    u_start_rad: f64,
+    resid: &mut [f64],
+    c: &mut [f64],
+) {
+    let n = p.horizon;
+    for k in 0..n {
+        resid[k] = g_free[k] * u_start_rad - u_ref[k];
+    }
+    for j in 0..n {
+        let mut s = 0.0;
+        for k in j..n {
+            s += g_mat[k * n + j] * resid[k];
+        }
+        c[j] = p.q_ac * s;
     }
 }
 
@@ -841,6 +942,57 @@ mod tests {
             qp.solve(&[0.0; 3], 0.0, 0.0),
             Err(QpError::ReferenceLength { got: 3, want: 8 })
         ));
+    }
+
+    #[test]
+    fn the_dense_problem_is_eq5_up_to_half_and_a_constant_and_holds_the_solution() {
+        let mut p = params(10);
+        p.rate_max_radps = 1.0; // 0.04 rad per slot: the rate bound binds below
+        let mut qp = StepResponseQp::new(p).unwrap();
+        let u_ref: Vec<f64> = (0..10)
+            .map(|k| 0.3 * (0.7 * k as f64).sin() + 0.1)
+            .collect();
+        let (u0, lo, hi) = (0.02, 0.0, 0.05);
+        let d = qp.dense_problem(&u_ref, u0, lo, hi).unwrap();
+        let n = d.horizon;
+        assert_eq!((n, d.constraints.len(), d.lower.len()), (10, 19 * 10, 19));
+        let dense = |u: &[f64]| {
+            let mut j = 0.0;
+            for i in 0..n {
+                j += d.linear[i] * u[i];
+                for k in 0..n {
+                    j += 0.5 * u[i] * d.hessian[i * n + k] * u[k];
+                }
+            }
+            j
+        };
+        // 2 J_dense(u) - J_eq5(u) is the same constant for any u.
+        let zero = vec![0.0; n];
+        let offset = 2.0 * dense(&zero) - literal_cost(&p, &u_ref, u0, &zero);
+        for s in 0..5 {
+            let u: Vec<f64> = (0..n).map(|k| 0.2 * ((s * 7 + k) as f64).cos()).collect();
+            let diff = 2.0 * dense(&u) - literal_cost(&p, &u_ref, u0, &u);
+            assert!((diff - offset).abs() < 1e-9, "{diff} vs {offset}");
+        }
+        // The solve's answer is feasible for the dense rows, with the rate rows active.
+        let r = qp.solve_with_first_range(&u_ref, u0, lo, hi).unwrap();
+        assert!(r.active_bounds > 0);
+        let u = qp.solution();
+        let mut tight = 0;
+        for row in 0..2 * n - 1 {
+            let au: f64 = (0..n).map(|k| d.constraints[row * n + k] * u[k]).sum();
+            assert!(
+                au >= d.lower[row] - 1e-12 && au <= d.upper[row] + 1e-12,
+                "row {row}: {au}"
+            );
+            tight +=
+                usize::from((au - d.upper[row]).abs() < 1e-9 || (au - d.lower[row]).abs() < 1e-9);
+        }
+        assert!(tight >= r.active_bounds as usize);
+        // An empty first range is made feasible as in the solve.
+        let e = qp.dense_problem(&u_ref, u0, 0.3, 0.1).unwrap();
+        assert_eq!((e.lower[0], e.upper[0]), (0.2, 0.2));
+        assert!(qp.dense_problem(&u_ref[..3], u0, lo, hi).is_err());
     }
 
     #[test]

@@ -648,6 +648,7 @@ fn mode_run(
         duration_s: num(plant, "duration_s"),
         distance_m: distance,
         mean_speed_mps: distance / num(plant, "duration_s").max(1e-9),
+        max_speed_mps: trace.iter().map(|t| t.speed_mps).fold(0.0, f64::max),
         lap_times_s: Vec::new(),
         end: if loc > 0 {
             EndReason::LossOfControl

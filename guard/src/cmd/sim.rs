@@ -27,6 +27,10 @@ pub struct Args {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Print the Markdown table of README.md and docs/experiment.md instead of the text table
+    /// (the committed copies are checked by `guard/tests/doc_tables.rs`).
+    #[arg(long, conflicts_with = "json")]
+    pub markdown: bool,
     /// Directory for the CSV files and PNG plots.
     #[arg(long, default_value = "out/sim")]
     pub out: PathBuf,
@@ -76,6 +80,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&rep)?);
+    } else if args.markdown {
+        print!("{}", rep.markdown());
     } else {
         print!("{}", rep.table());
         if !args.no_files {

@@ -18,6 +18,10 @@ pub struct Args {
     /// Also write the JSON object to this file (the tables still print).
     #[arg(long)]
     pub json_out: Option<PathBuf>,
+    /// Print only the Markdown tables of README.md and docs/experiment.md (success counts,
+    /// then mean max lateral error of the successful runs), no header, no per-cell tables.
+    #[arg(long, conflicts_with = "json")]
+    pub markdown: bool,
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -42,6 +46,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
+    } else if args.markdown {
+        print!("{}", report.summary_markdown());
+        println!();
+        print!("{}", report.lateral_error_markdown());
     } else {
         println!(
             "sweep {} over {} ({} seeds: {:?})\n",

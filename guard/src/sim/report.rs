@@ -72,6 +72,65 @@ impl SimReport {
     }
 }
 
+/// What a mode is, in the tables of README.md and docs/experiment.md.
+pub fn mode_label(m: Mode) -> &'static str {
+    match m {
+        Mode::Ideal => "ideal (no delays, policy alone)",
+        Mode::Unguarded => "unguarded (delays, policy alone)",
+        Mode::Constant => "guard, constant bound",
+        Mode::Influence => "guard, INFLUENCE",
+        Mode::Calibrated => "guard, calibrated INFLUENCE (5 %)",
+        Mode::NoShift => "guard, Plan-B QP without the shift",
+    }
+}
+
+impl SimReport {
+    /// The Markdown table of README.md and docs/experiment.md (`guard sim --markdown`): one row
+    /// per mode. The committed copies are checked against this by `guard/tests/doc_tables.rs`.
+    pub fn markdown(&self) -> String {
+        let mut out = String::new();
+        out.push_str(
+            "| mode | laps | off-track | loss of control | RMS e_y (m) | max e_y (m) | late plans | peak speed (m/s) |\n",
+        );
+        out.push_str("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n");
+        for r in &self.modes {
+            let first = |kind: &str| {
+                r.first_failure
+                    .filter(|f| f.kind == kind)
+                    .map(|f| {
+                        let crash = r.end == super::run::EndReason::Crashed;
+                        if crash && kind == "off_track" {
+                            format!(" (crash, lap {})", f.lap)
+                        } else {
+                            format!(" (lap {})", f.lap)
+                        }
+                    })
+                    .unwrap_or_default()
+            };
+            let label = if r.mode == Mode::Constant {
+                format!("guard, constant {} s bound", self.constant_bound_s)
+            } else {
+                mode_label(r.mode).to_string()
+            };
+            let _ = writeln!(
+                out,
+                "| {} | {} | {}{} | {}{} | {:.3} | {:.3} | {} | {:.1} |",
+                label,
+                r.laps,
+                r.off_track_events,
+                first("off_track"),
+                r.loss_of_control_events,
+                first("loss_of_control"),
+                r.rms_lateral_error_m,
+                r.max_lateral_error_m,
+                r.late_plans.map_or("-".to_string(), |n| n.to_string()),
+                r.max_speed_mps
+            );
+        }
+        out
+    }
+}
+
 /// After an injected fault (`--fault`), per mode: the guard's reaction, whether and when the
 /// car stopped on the track. Empty without faults.
 pub fn fault_rows(rows: &[ModeSummary]) -> String {
@@ -115,8 +174,18 @@ pub fn fault_rows(rows: &[ModeSummary]) -> String {
     out
 }
 
-/// The rows alone (also used by the sweep for single cells).
+/// The rows alone (also used by the sweep for single cells), without trailing blanks (the docs
+/// carry them verbatim).
 pub fn table_rows(rows: &[ModeSummary]) -> String {
+    let mut out = String::new();
+    for line in padded_rows(rows).lines() {
+        out.push_str(line.trim_end());
+        out.push('\n');
+    }
+    out
+}
+
+fn padded_rows(rows: &[ModeSummary]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
@@ -192,6 +261,12 @@ pub fn run_modes(
             .builtin
             .clone()
             .or_else(|| sc.track.path.as_ref().map(|p| p.display().to_string()))
+            .or_else(|| {
+                sc.track
+                    .oval
+                    .as_ref()
+                    .map(|_| "a generated oval".to_string())
+            })
             .unwrap_or_default(),
         vehicle: sc.vehicle.preset.clone(),
         seed: sc.seed,

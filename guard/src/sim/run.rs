@@ -147,6 +147,8 @@ pub struct ModeSummary {
     pub duration_s: f64,
     pub distance_m: f64,
     pub mean_speed_mps: f64,
+    /// Highest true speed of the run, m/s (whether a speed cap binds).
+    pub max_speed_mps: f64,
     pub lap_times_s: Vec<f64>,
     pub end: EndReason,
     pub first_failure: Option<Failure>,
@@ -311,6 +313,7 @@ struct Stats {
     max_slip: f64,
     max_kin_lat: f64,
     sum_speed: f64,
+    max_speed: f64,
     sum_sq_steer_rate: f64,
     steer_rate_samples: u64,
     last_steer: Option<(u64, f64)>,
@@ -733,6 +736,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         duration_s: now_ns as f64 * 1e-9,
         distance_m: detector.progress_m(),
         mean_speed_mps: stats.sum_speed / n,
+        max_speed_mps: stats.max_speed,
         lap_times_s,
         end,
         first_failure,
@@ -765,6 +769,7 @@ fn observe_stats(stats: &mut Stats, s: &PlantState, lateral_error_m: f64, curvat
         s.speed_mps * s.speed_mps * s.steering_actual_rad.abs().tan() * curvature_per_rad,
     );
     stats.sum_speed += s.speed_mps;
+    stats.max_speed = nan_max(stats.max_speed, s.speed_mps);
     if let Some((t_prev, d_prev)) = stats.last_steer {
         let dt_s = s.time_ns.saturating_sub(t_prev) as f64 * 1e-9;
         if dt_s > 0.0 {

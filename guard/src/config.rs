@@ -185,6 +185,30 @@ fn field_err(field: &str, value: impl std::fmt::Display, why: impl Into<String>)
     }
 }
 
+/// The minimum-risk braking the file does not set, derived from the friction it does (issue 9):
+/// without `guard.minimum_risk.safe_brake_mps2` (or its old name `guard.mrm_decel_mps2`) the
+/// manoeuvre brakes on a straight at `min(friction_margin * friction_mu * g, -accel_min_mps2)`
+/// of `[guard.minimum_risk]` and `[guard]`, as `guard sim` derives it from the vehicle (a fixed
+/// default of 6 m/s^2 stopped only 84 % of the kills at 72 m/s on the track, 4 m/s^2 only
+/// 56-74 % on the bundled tracks; docs/live.md). `min_brake_mps2`, when not given either, is
+/// kept at most that.
+fn derive_braking(guard: &mut GuardConfig, table: Option<&toml::Table>) {
+    let given = |t: Option<&toml::Table>, key: &str| t.is_some_and(|t| t.contains_key(key));
+    let mr_table = table.and_then(|g| g.get("minimum_risk")).and_then(|t| t.as_table());
+    if given(table, "mrm_decel_mps2") || given(mr_table, "safe_brake_mps2") {
+        return;
+    }
+    let accel_min = guard.accel_min_mps2;
+    let mr = &mut guard.minimum_risk;
+    if !(mr.friction_mu.is_finite() && mr.friction_margin.is_finite() && accel_min.is_finite()) {
+        return; // the ranges name the key
+    }
+    mr.safe_brake_mps2 = mr.straight_brake_within_friction_mps2(-accel_min);
+    if !given(mr_table, "min_brake_mps2") {
+        mr.min_brake_mps2 = mr.min_brake_mps2.min(mr.safe_brake_mps2);
+    }
+}
+
 impl RunConfig {
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -212,6 +236,7 @@ impl RunConfig {
             core::check_alias(g).map_err(|e| guard_err(e, &GuardConfig::default()))?;
         }
         let mut cfg: RunConfig = toml::from_str(text).map_err(toml_err)?;
+        derive_braking(&mut cfg.guard, table.get("guard").and_then(|g| g.as_table()));
         cfg.validate()?;
         cfg.guard.resolve_aliases();
         Ok(cfg)
@@ -351,6 +376,38 @@ mod tests {
         want.ipc.domain = cfg.ipc.domain.clone();
         want.recorder.path = cfg.recorder.path.clone();
         assert_eq!(cfg, want);
+    }
+
+    /// The live default braking is the friction's, not a fixed 6 m/s^2 (issue 9): derived from
+    /// `[guard.minimum_risk]`'s friction and the envelope's braking unless given.
+    #[test]
+    fn the_minimum_risk_braking_is_derived_from_the_friction_unless_given() {
+        let d = RunConfig::default();
+        let derived = d
+            .guard
+            .minimum_risk
+            .straight_brake_within_friction_mps2(-d.guard.accel_min_mps2);
+        assert_eq!(d.guard.minimum_risk.safe_brake_mps2, derived);
+        assert_eq!(derived, 8.0);
+        // A wet road: mu 0.5 brakes at 0.9 * 0.5 * g = 4.41 m/s^2, not more.
+        let wet = RunConfig::from_toml_str("[guard.minimum_risk]\nfriction_mu = 0.5\n").unwrap();
+        let b = wet.guard.minimum_risk.safe_brake_mps2;
+        assert!((b - 0.45 * plant::vehicle::GRAVITY_MPS2).abs() < 1e-12, "{b}");
+        // Weak brakes: the envelope's accel_min caps it.
+        let weak = RunConfig::from_toml_str("[guard]\naccel_min_mps2 = -5.0\n").unwrap();
+        assert_eq!(weak.guard.minimum_risk.safe_brake_mps2, 5.0);
+        // Very low friction: min_brake follows it down unless given.
+        let ice = RunConfig::from_toml_str("[guard.minimum_risk]\nfriction_mu = 0.1\n").unwrap();
+        let mr = &ice.guard.minimum_risk;
+        assert!(mr.min_brake_mps2 <= mr.safe_brake_mps2 && mr.safe_brake_mps2 < 1.0);
+        // Given (under either name), it is kept.
+        for text in [
+            "[guard.minimum_risk]\nsafe_brake_mps2 = 6.0\nfriction_mu = 0.5\n",
+            "[guard]\nmrm_decel_mps2 = 6.0\n",
+        ] {
+            let c = RunConfig::from_toml_str(text).unwrap();
+            assert_eq!(c.guard.safe_brake_mps2(), 6.0, "{text}");
+        }
     }
 
     #[test]

@@ -177,7 +177,7 @@ impl ModelConfig {
 /// yaw_tolerance_rad = 0.2
 /// [minimum_risk]                 # the manoeuvre without a policy (guard::minimum_risk)
 /// strategy = "follow_path"       # or "hold_steering" (pre-issue-9, for comparison only)
-/// safe_brake_mps2 = 6.0          # braking on a straight (old key: mrm_decel_mps2)
+/// safe_brake_mps2 = 8.0          # braking on a straight (old key: mrm_decel_mps2; the live file derives it)
 /// min_brake_mps2 = 1.0           # braking at least this, even at the friction limit
 /// friction_mu = 1.0              # tyre-road friction the braking may use
 /// friction_margin = 0.9          # share of the friction circle used

@@ -100,7 +100,10 @@ impl Default for MinimumRiskConfig {
     fn default() -> Self {
         Self {
             strategy: Strategy::FollowPath,
-            safe_brake_mps2: 6.0,
+            // What `straight_brake_within_friction_mps2` derives from the defaults below and
+            // the default envelope's braking (`GuardConfig`'s `accel_min_mps2 = -8`):
+            // min(0.9 * 1.0 * 9.81, 8) (a test in guard::config keeps them equal).
+            safe_brake_mps2: 8.0,
             min_brake_mps2: 1.0,
             friction_mu: 1.0,
             friction_margin: 0.9,
@@ -111,6 +114,14 @@ impl Default for MinimumRiskConfig {
 }
 
 impl MinimumRiskConfig {
+    /// The braking on a straight the friction allows, at most the vehicle's braking
+    /// `brake_max_mps2`: `min(friction_margin * friction_mu * g, brake_max_mps2)`. The live
+    /// guard's default for `safe_brake_mps2` (with the envelope's `-accel_min_mps2` as the
+    /// vehicle's braking) and `guard sim`'s (with the vehicle's `brake_max_mps2`).
+    pub fn straight_brake_within_friction_mps2(&self, brake_max_mps2: f64) -> f64 {
+        (self.friction_margin * self.friction_mu * GRAVITY_MPS2).min(brake_max_mps2)
+    }
+
     /// The braking the friction circle allows at lateral acceleration `a_lat_mps2`, within
     /// `[min_brake_mps2, safe_brake_mps2]`.
     pub fn brake_mps2(&self, a_lat_mps2: f64) -> f64 {

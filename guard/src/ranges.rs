@@ -6,6 +6,9 @@
 //! configuration is checked here, wherever it comes from: the config file (`guard run`), the
 //! control plane (`SetParameter`, which re-validates the whole configuration), and a scenario's
 //! `[guard]` and `[guard.sim]` tables (`guard sim`, `guard sweep`). The error names the key.
+//! The scenario's own keys (`[vehicle]`, the top level, `[initial]`, `[sensor_noise]`,
+//! `[events]`, `[policy]`) have their tables in `plant::ranges` (the plant and the policy read
+//! scenarios without the guard), re-exported here with the same checking machinery.
 //!
 //! The tables below are the documentation: docs/live.md carries them verbatim (a test checks
 //! it), so the documented ranges cannot drift from the checked ones. The bounds are generous
@@ -18,115 +21,11 @@
 //! the ranges.
 
 use std::f64::consts::{FRAC_PI_2, PI};
-use std::fmt;
 
-/// An interval, each end open or closed.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Range {
-    pub lo: f64,
-    pub lo_open: bool,
-    pub hi: f64,
-    pub hi_open: bool,
-}
-
-impl Range {
-    /// `[lo, hi]`.
-    pub const fn closed(lo: f64, hi: f64) -> Self {
-        Self {
-            lo,
-            lo_open: false,
-            hi,
-            hi_open: false,
-        }
-    }
-
-    /// `(lo, hi]`.
-    pub const fn above(lo: f64, hi: f64) -> Self {
-        Self {
-            lo,
-            lo_open: true,
-            hi,
-            hi_open: false,
-        }
-    }
-
-    /// `[lo, hi)`.
-    pub const fn below(lo: f64, hi: f64) -> Self {
-        Self {
-            lo,
-            lo_open: false,
-            hi,
-            hi_open: true,
-        }
-    }
-
-    /// Whether `v` lies in the range (NaN never does).
-    pub fn contains(&self, v: f64) -> bool {
-        let lo_ok = if self.lo_open {
-            v > self.lo
-        } else {
-            v >= self.lo
-        };
-        let hi_ok = if self.hi_open {
-            v < self.hi
-        } else {
-            v <= self.hi
-        };
-        lo_ok && hi_ok
-    }
-}
-
-/// A number as the messages and docs write it: `1e300`, not three hundred digits.
-pub fn show(v: f64) -> String {
-    if v == FRAC_PI_2 {
-        "pi/2".to_string()
-    } else if v == PI {
-        "pi".to_string()
-    } else if v.is_finite() && v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-3) {
-        format!("{v:e}")
-    } else {
-        format!("{v}")
-    }
-}
-
-impl fmt::Display for Range {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let num = show;
-        write!(
-            f,
-            "{}{}, {}{}",
-            if self.lo_open { '(' } else { '[' },
-            num(self.lo),
-            num(self.hi),
-            if self.hi_open { ')' } else { ']' }
-        )
-    }
-}
-
-/// One parameter: its key as written in the file, and its range.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Param {
-    pub key: &'static str,
-    pub range: Range,
-    /// Whether the value must be a whole number.
-    pub integer: bool,
-}
-
-const fn real(key: &'static str, range: Range) -> Param {
-    Param {
-        key,
-        range,
-        integer: false,
-    }
-}
-
-const fn int(key: &'static str, lo: f64, hi: f64) -> Param {
-    Param {
-        key,
-        range: Range::closed(lo, hi),
-        integer: true,
-    }
-}
+pub use plant::ranges::{
+    check, check_all, int, markdown, param, real, show, Param, Range, RangeError, POLICY, SCENARIO,
+    VEHICLE,
+};
 
 /// The largest actuator command-processing delay any configuration may assume, s (shared with
 /// the plant's scenario check).
@@ -219,73 +118,9 @@ pub const SIM: &[Param] = &[
     ),
 ];
 
-/// A value outside its range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{key} = {}: must be {what} in {range}", show(*.value))]
-pub struct RangeError {
-    pub key: &'static str,
-    pub value: f64,
-    pub range: Range,
-    pub what: &'static str,
-}
-
-/// The parameter `key` of `table` (a bug if it is not there: every checked key is listed).
-fn param(table: &'static [Param], key: &str) -> &'static Param {
-    table
-        .iter()
-        .find(|p| p.key == key)
-        .unwrap_or_else(|| panic!("parameter {key} has no range in guard::ranges"))
-}
-
-/// Checks `value` against the range of `key` in `table`.
-pub fn check(table: &'static [Param], key: &str, value: f64) -> Result<(), RangeError> {
-    let p = param(table, key);
-    let whole = !p.integer || value.fract() == 0.0;
-    if p.range.contains(value) && whole {
-        Ok(())
-    } else {
-        Err(RangeError {
-            key: p.key,
-            value,
-            range: p.range,
-            what: if p.integer {
-                "a whole number"
-            } else {
-                "a number"
-            },
-        })
-    }
-}
-
-/// Checks every `(key, value)`; the first value out of range is the error.
-pub fn check_all(table: &'static [Param], values: &[(&str, f64)]) -> Result<(), RangeError> {
-    values.iter().try_for_each(|&(k, v)| check(table, k, v))
-}
-
-/// The table as Markdown rows (`| key | range |`), as docs/live.md carries it.
-pub fn markdown(table: &[Param], prefix: &str) -> String {
-    let mut out = String::from("| key | valid range |\n| --- | --- |\n");
-    for p in table {
-        let kind = if p.integer { " (whole)" } else { "" };
-        out.push_str(&format!("| `{prefix}{}` | {}{kind} |\n", p.key, p.range));
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn ranges_have_the_documented_ends_and_refuse_nan() {
-        let r = Range::above(0.0, 1.0);
-        assert!(!r.contains(0.0) && r.contains(1e-300) && r.contains(1.0) && !r.contains(1.1));
-        assert!(!r.contains(f64::NAN) && !r.contains(f64::INFINITY));
-        assert_eq!(r.to_string(), "(0, 1]");
-        assert_eq!(Range::below(-50.0, 0.0).to_string(), "[-50, 0)");
-        assert_eq!(Range::closed(0.0, 1e7).to_string(), "[0, 1e7]");
-        assert_eq!(Range::closed(0.01, FRAC_PI_2).to_string(), "[0.01, pi/2]");
-    }
 
     #[test]
     fn errors_name_the_key_the_value_and_the_range() {
@@ -300,7 +135,7 @@ mod tests {
 
     #[test]
     fn keys_are_unique_in_each_table() {
-        for t in [GUARD, RUN, SIM] {
+        for t in [GUARD, RUN, SIM, VEHICLE, SCENARIO, POLICY] {
             for (i, p) in t.iter().enumerate() {
                 assert!(t[i + 1..].iter().all(|q| q.key != p.key), "{}", p.key);
                 assert!(p.range.lo < p.range.hi, "{}", p.key);
@@ -316,6 +151,9 @@ mod tests {
             (GUARD, "guard.", "GUARD"),
             (RUN, "", "RUN"),
             (SIM, "", "SIM"),
+            (VEHICLE, "vehicle.", "VEHICLE"),
+            (SCENARIO, "", "SCENARIO"),
+            (POLICY, "", "POLICY"),
         ] {
             let md = markdown(t, prefix);
             assert!(

@@ -306,3 +306,64 @@ fn the_guards_own_compute_is_in_the_simulated_tc_and_deterministic() {
     let measured = run("guard_compute = \"measured\"\n");
     assert!(measured.mean_compute_s > none.mean_compute_s);
 }
+
+/// `guard sweep` reports the same input defects `guard sim` warns about (issue 9, item 8): a
+/// cell whose computation-time trace is in milliseconds is named, once, with the warning.
+#[test]
+fn a_sweep_names_a_cell_whose_trace_is_in_milliseconds() {
+    let dir = std::env::temp_dir().join(format!("dg-sweep-ms-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let trace = dir.join("ms.txt");
+    std::fs::write(&trace, "20\n25\n30\n22\n").unwrap();
+    let grid = write_grid(
+        "ms",
+        &format!(
+            "base = {:?}\nmodes = [\"unguarded\", \"constant\"]\nseeds = [5]\nset = {{ duration_s = 0.3 }}\n\
+             [[group]]\nname = \"trace\"\ncells = [ {{ t_a_s = 0.02 }}, \
+             {{ compute_delay = {{ kind = \"trace\", path = {:?} }} }} ]\n",
+            scenario_path().display().to_string(),
+            trace.display().to_string()
+        ),
+    );
+    let r = run_sweep(&Grid::load(&grid).unwrap(), &|| {}).unwrap();
+    assert_eq!(r.warnings.len(), 1, "{:?}", r.warnings);
+    let w = &r.warnings[0];
+    assert!(
+        w.contains("group \"trace\"") && w.contains("compute_delay.kind=trace"),
+        "{w}"
+    );
+    assert!(w.contains("milliseconds") && w.contains("scale"), "{w}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every numeric key of a scenario has an upper bound (issue 9, item 4; `plant::ranges`): a
+/// value that would disable a check or stall the run is refused, naming the key.
+#[test]
+fn scenario_vehicle_events_and_policy_values_out_of_range_are_named() {
+    for (edit, key) in [
+        ("[vehicle]\npreset = \"race_car\"\n", "vehicle.mass_kg"),
+        ("[vehicle]\npreset = \"race_car\"\n", "vehicle.k_delta_per_s"),
+        ("[vehicle]\npreset = \"race_car\"\n", "vehicle.brake_max_mps2"),
+        ("[vehicle]\npreset = \"race_car\"\n", "vehicle.front_tire.d"),
+        ("[events]\n", "events.max_slip_angle_rad"),
+        ("[policy]\n", "policy.control_period_s"),
+    ] {
+        let field = key.rsplit_once('.').unwrap().1;
+        let field = if key.contains("front_tire") {
+            "front_tire = { d = 1e300 }\n".to_string()
+        } else {
+            format!("{field} = 1e300\n")
+        };
+        let text = headline_text().replace("control_period_s = 0.01\n", "");
+        let text = if text.contains(edit) {
+            text.replacen(edit, &format!("{edit}{field}"), 1)
+        } else {
+            format!("{text}\n{edit}{field}")
+        };
+        let e = match Scenario::from_toml_str(&text) {
+            Err(e) => e.to_string(),
+            Ok(sc) => SimSetup::from_scenario(sc).unwrap_err().to_string(),
+        };
+        assert!(e.contains(key) && e.contains("1e300"), "{key}: {e}");
+    }
+}

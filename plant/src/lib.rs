@@ -8,6 +8,7 @@ pub mod dynamics;
 pub mod events;
 pub mod kinematic;
 pub mod manoeuvre;
+pub mod ranges;
 pub mod record;
 pub mod scenario;
 pub mod sim;

@@ -14,13 +14,7 @@ use crate::events::EventConfig;
 pub use crate::sim::MAX_T_A_S;
 use crate::sim::{InitialState, Plant, PlantConfig, SensorNoise, SimError, MAX_DYNAMIC_SUBSTEP_S};
 
-/// The longest run a scenario may ask for, simulated seconds (a bound, so a typo cannot ask
-/// for centuries).
-pub const MAX_DURATION_S: f64 = 1e5;
-/// The most laps a scenario may ask for.
-pub const MAX_LAPS: u32 = 1000;
-/// The fastest cruise a scenario may ask for, m/s (540 km/h).
-pub const MAX_SPEED_MPS: f64 = 150.0;
+pub use crate::ranges::{MAX_DURATION_S, MAX_LAPS, MAX_SPEED_MPS};
 use crate::track::{Track, TrackError};
 use crate::vehicle::{ModelKind, Pacejka, VehicleError, VehicleParams};
 
@@ -370,21 +364,52 @@ impl Scenario {
             }
         }
         let vehicle = self.vehicle.params()?;
-        if !(self.t_a_s.is_finite() && (0.0..=MAX_T_A_S).contains(&self.t_a_s)) {
-            return Err(invalid(
-                "t_a_s",
-                format!("must be in [0, {MAX_T_A_S}] s, got {}", self.t_a_s),
-            ));
+        // Every number in its documented range (crate::ranges::SCENARIO), then the relations.
+        let i = &self.initial;
+        let n = &self.sensor_noise;
+        let e = &self.events;
+        let mut values = vec![
+            ("t_a_s", self.t_a_s),
+            ("substep_s", self.substep_s),
+            ("target_speed_mps", self.target_speed_mps),
+            ("initial.speed_mps", i.speed_mps),
+            ("initial.steering_rad", i.steering_rad),
+            ("sensor_noise.position_m", n.position_m),
+            ("sensor_noise.yaw_rad", n.yaw_rad),
+            ("sensor_noise.speed_mps", n.speed_mps),
+            ("sensor_noise.lateral_velocity_mps", n.lateral_velocity_mps),
+            ("sensor_noise.yaw_rate_radps", n.yaw_rate_radps),
+            ("sensor_noise.steering_rad", n.steering_rad),
+            ("events.off_track_margin_m", e.off_track_margin_m),
+            ("events.max_slip_angle_rad", e.max_slip_angle_rad),
+            ("events.max_heading_error_rad", e.max_heading_error_rad),
+            ("events.min_speed_mps", e.min_speed_mps),
+        ];
+        for (key, v) in [
+            ("initial.s_m", i.s_m),
+            ("initial.lateral_offset_m", i.lateral_offset_m),
+            ("initial.heading_offset_rad", i.heading_offset_rad),
+            ("initial.x_m", i.x_m),
+            ("initial.y_m", i.y_m),
+            ("initial.yaw_rad", i.yaw_rad),
+            ("duration_s", self.duration_s),
+            ("laps", self.laps.map(f64::from)),
+        ] {
+            if let Some(v) = v {
+                values.push((key, v));
+            }
         }
+        crate::ranges::check_all(crate::ranges::SCENARIO, &values)
+            .map_err(|e| invalid(e.key, e.requirement()))?;
         let max_step = match vehicle.model {
             ModelKind::Dynamic => MAX_DYNAMIC_SUBSTEP_S,
             ModelKind::Kinematic => 1.0,
         };
-        if !(self.substep_s >= 1e-6 && self.substep_s <= max_step) {
+        if self.substep_s > max_step {
             return Err(invalid(
                 "substep_s",
                 format!(
-                    "must be in [1e-6, {max_step}] s for this vehicle model, got {}",
+                    "must be at most {max_step} s for this vehicle model, got {}",
                     self.substep_s
                 ),
             ));
@@ -397,62 +422,8 @@ impl Scenario {
                 other => ScenarioError::Delay(other),
             })?;
         }
-        // Standard deviations; the upper bounds are far beyond any sensor worth the name.
-        for (name, v, max) in [
-            ("position_m", self.sensor_noise.position_m, 10.0),
-            ("yaw_rad", self.sensor_noise.yaw_rad, 1.0),
-            ("speed_mps", self.sensor_noise.speed_mps, 10.0),
-            (
-                "lateral_velocity_mps",
-                self.sensor_noise.lateral_velocity_mps,
-                10.0,
-            ),
-            ("yaw_rate_radps", self.sensor_noise.yaw_rate_radps, 10.0),
-            ("steering_rad", self.sensor_noise.steering_rad, 1.0),
-        ] {
-            if !(v.is_finite() && (0.0..=max).contains(&v)) {
-                return Err(invalid(
-                    format!("sensor_noise.{name}"),
-                    format!("must be in [0, {max}], got {v}"),
-                ));
-            }
-        }
         if self.duration_s.is_none() && self.laps.is_none() {
             return Err(invalid("duration_s", "give `duration_s`, `laps`, or both"));
-        }
-        if let Some(d) = self.duration_s {
-            if !(d.is_finite() && d > 0.0 && d <= MAX_DURATION_S) {
-                return Err(invalid(
-                    "duration_s",
-                    format!("must be in (0, {MAX_DURATION_S}] s, got {d}"),
-                ));
-            }
-        }
-        if let Some(l) = self.laps {
-            if !(1..=MAX_LAPS).contains(&l) {
-                return Err(invalid("laps", format!("must be 1..={MAX_LAPS}, got {l}")));
-            }
-        }
-        if !(self.target_speed_mps.is_finite()
-            && self.target_speed_mps > 0.0
-            && self.target_speed_mps <= MAX_SPEED_MPS)
-        {
-            return Err(invalid(
-                "target_speed_mps",
-                format!(
-                    "must be in (0, {MAX_SPEED_MPS}] m/s, got {}",
-                    self.target_speed_mps
-                ),
-            ));
-        }
-        if self.initial.speed_mps.is_nan() || self.initial.speed_mps > MAX_SPEED_MPS {
-            return Err(invalid(
-                "initial.speed_mps",
-                format!(
-                    "must be in [0, {MAX_SPEED_MPS}] m/s, got {}",
-                    self.initial.speed_mps
-                ),
-            ));
         }
         self.initial.validate()?;
         if self.initial.steering_rad.abs() > vehicle.steering_max_rad {

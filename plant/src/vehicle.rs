@@ -381,67 +381,36 @@ impl VehicleParams {
 
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), VehicleError> {
-        let positive = [
+        // Every value in its documented range (crate::ranges::VEHICLE).
+        let values = [
             ("mass_kg", self.mass_kg),
             ("yaw_inertia_kgm2", self.yaw_inertia_kgm2),
             ("lf_m", self.lf_m),
             ("lr_m", self.lr_m),
             ("c_r", self.c_r),
+            ("front_tire.b", self.front_tire.b),
+            ("front_tire.c", self.front_tire.c),
+            ("front_tire.d", self.front_tire.d),
+            ("front_tire.e", self.front_tire.e),
+            ("rear_tire.b", self.rear_tire.b),
+            ("rear_tire.c", self.rear_tire.c),
+            ("rear_tire.d", self.rear_tire.d),
+            ("rear_tire.e", self.rear_tire.e),
             ("mu", self.mu),
             ("steering_max_rad", self.steering_max_rad),
             ("steering_rate_max_radps", self.steering_rate_max_radps),
             ("k_delta_per_s", self.k_delta_per_s),
             ("accel_max_mps2", self.accel_max_mps2),
             ("brake_max_mps2", self.brake_max_mps2),
-            ("front_tire.b", self.front_tire.b),
-            ("front_tire.c", self.front_tire.c),
-            ("front_tire.d", self.front_tire.d),
-            ("rear_tire.b", self.rear_tire.b),
-            ("rear_tire.c", self.rear_tire.c),
-            ("rear_tire.d", self.rear_tire.d),
-        ];
-        for (field, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(VehicleError {
-                    field: field.into(),
-                    reason: format!("must be a positive finite number, got {v}"),
-                });
-            }
-        }
-        let non_negative = [
             ("drag_per_m", self.drag_per_m),
             ("rolling_resistance_mps2", self.rolling_resistance_mps2),
             ("blend_speed_low_mps", self.blend_speed_low_mps),
+            ("blend_speed_high_mps", self.blend_speed_high_mps),
         ];
-        for (field, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(VehicleError {
-                    field: field.into(),
-                    reason: format!("must be a non-negative finite number, got {v}"),
-                });
-            }
-        }
-        for (field, e) in [
-            ("front_tire.e", self.front_tire.e),
-            ("rear_tire.e", self.rear_tire.e),
-        ] {
-            // E > 1 makes the force curve fold back; the magic formula is meant for E <= 1.
-            if !(e.is_finite() && e <= 1.0) {
-                return Err(VehicleError {
-                    field: field.into(),
-                    reason: format!("must be finite and at most 1, got {e}"),
-                });
-            }
-        }
-        if self.steering_max_rad >= std::f64::consts::FRAC_PI_2 {
-            return Err(VehicleError {
-                field: "steering_max_rad".into(),
-                reason: format!(
-                    "must be below pi/2 (tan is unbounded there), got {}",
-                    self.steering_max_rad
-                ),
-            });
-        }
+        crate::ranges::check_all(crate::ranges::VEHICLE, &values).map_err(|e| VehicleError {
+            field: e.key.into(),
+            reason: e.requirement(),
+        })?;
         if !(self.blend_speed_high_mps.is_finite()
             && self.blend_speed_high_mps > self.blend_speed_low_mps)
         {

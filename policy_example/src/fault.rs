@@ -62,6 +62,16 @@ pub enum FaultError {
 pub struct FaultInjector {
     cfg: FaultConfig,
     latency: Option<DelaySampler>,
+    warnings: Vec<String>,
+}
+
+/// A warning when a latency model's trace looks like milliseconds (a median above
+/// [`plant::compute_delay::MILLISECONDS_MEDIAN_S`]): every answer would wait that many
+/// *seconds*. The same check as `guard sim`'s on a scenario's `[compute_delay]`.
+pub fn latency_unit_warning(model: &DelayModel) -> Result<Option<String>, DelayModelError> {
+    Ok(model
+        .trace_values()?
+        .and_then(|v| plant::compute_delay::unit_warning(&v)))
 }
 
 impl FaultInjector {
@@ -86,7 +96,24 @@ impl FaultInjector {
             .as_ref()
             .map(|m| m.sampler(cfg.latency_seed))
             .transpose()?;
-        Ok(Self { cfg, latency })
+        let warnings = match &cfg.extra_latency {
+            Some(m) => latency_unit_warning(m)?
+                .map(|w| format!("--extra-latency: {w}"))
+                .into_iter()
+                .collect(),
+            None => Vec::new(),
+        };
+        Ok(Self {
+            cfg,
+            latency,
+            warnings,
+        })
+    }
+
+    /// Likely mistakes in the configuration that are not errors (a trace in milliseconds),
+    /// for the server to log at start-up.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
     }
 
     pub fn config(&self) -> &FaultConfig {
@@ -222,6 +249,40 @@ pub fn parse_latency(spec: &str) -> Result<DelayModel, FaultError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A latency trace in milliseconds is served as seconds unless scaled: the injector says
+    /// so (issue 9, item 8); one in seconds, or scaled, gets no warning.
+    #[test]
+    fn a_latency_trace_in_milliseconds_gets_a_warning() {
+        let dir = std::env::temp_dir().join(format!("dg-fault-ms-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let ms = dir.join("ms.txt");
+        std::fs::write(&ms, "25.5\n30.1\n27.0\n").unwrap();
+        let s = dir.join("s.txt");
+        std::fs::write(&s, "0.0255\n0.0301\n0.027\n").unwrap();
+        let injector = |spec: String| {
+            FaultInjector::new(FaultConfig {
+                extra_latency: Some(parse_latency(&spec).unwrap()),
+                ..FaultConfig::default()
+            })
+            .unwrap()
+        };
+        let w = injector(format!("trace:{}", ms.display()));
+        assert_eq!(w.warnings().len(), 1, "{:?}", w.warnings());
+        assert!(
+            w.warnings()[0].contains("--extra-latency") && w.warnings()[0].contains("milliseconds"),
+            "{:?}",
+            w.warnings()
+        );
+        assert!(injector(format!("trace:{}", s.display()))
+            .warnings()
+            .is_empty());
+        assert!(injector(format!("trace:{}:0.001", ms.display()))
+            .warnings()
+            .is_empty());
+        assert!(injector("constant:0.01".into()).warnings().is_empty());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn modes_follow_their_times_and_severity() {

@@ -379,6 +379,15 @@ fn run_unguarded(path: &Path, t_a: Option<f64>, compute: Option<f64>) -> Result<
         sc.compute_delay = Some(plant::compute_delay::DelayModel::Constant { seconds: c });
     }
     sc.validate()?;
+    if let Some(w) = sc
+        .compute_delay
+        .as_ref()
+        .map(policy_example::fault::latency_unit_warning)
+        .transpose()?
+        .flatten()
+    {
+        eprintln!("warning: compute_delay: {w}");
+    }
     let table = unguarded::PolicyTable::from_scenario(&sc)?;
     let policy = unguarded::policy_for(&sc, &table)?;
     let r = unguarded::run(&sc, &policy, table.control_period_s)?;
@@ -431,6 +440,9 @@ fn run_serve(args: ServeArgs) -> Result<()> {
         nan_after_s: args.nan_after,
         out_of_range_after_s: args.out_of_range_after,
     })?;
+    for w in faults.warnings() {
+        tracing::warn!("{w}");
+    }
     let domain = ipc_schema::Domain::new(&args.domain)?;
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     {

@@ -91,12 +91,16 @@ impl PolicyTable {
                 message: "a cornering limit conflicts with constant_speed = true".into(),
             });
         }
-        if !(t.control_period_s.is_finite() && t.control_period_s > 0.0) {
-            return Err(UnguardedError::Policy {
-                field: "policy.control_period_s".into(),
-                message: format!("{} must be a finite number > 0", t.control_period_s),
-            });
+        let mut values = vec![("policy.control_period_s", t.control_period_s)];
+        if let Some(a) = t.lateral_accel_limit_mps2 {
+            values.push(("policy.lateral_accel_limit_mps2", a));
         }
+        plant::ranges::check_all(plant::ranges::POLICY, &values).map_err(|e| {
+            UnguardedError::Policy {
+                field: e.key.into(),
+                message: e.requirement(),
+            }
+        })?;
         Ok(t)
     }
 }

@@ -40,6 +40,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let report = run_sweep(&grid, &|| bar.inc(1))?;
     bar.finish_and_clear();
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
     if let Some(p) = &args.json_out {
         std::fs::write(p, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("cannot write {}", p.display()))?;

@@ -429,8 +429,7 @@ pub fn guard_config(
     // share of mu g, at most the vehicle's braking.
     let mr = &mut cfg.minimum_risk;
     mr.friction_mu = (vehicle.max_lateral_accel_mps2() / GRAVITY_MPS2).min(3.0);
-    mr.safe_brake_mps2 =
-        (mr.friction_margin * mr.friction_mu * GRAVITY_MPS2).min(vehicle.brake_max_mps2);
+    mr.safe_brake_mps2 = mr.straight_brake_within_friction_mps2(vehicle.brake_max_mps2);
     mr.min_brake_mps2 = mr.min_brake_mps2.min(mr.safe_brake_mps2);
     // Any history the shift could need, whatever the scenario's t_a.
     cfg.buffer_history_s = cfg

@@ -302,6 +302,10 @@ pub struct SweepReport {
     pub modes: Vec<Mode>,
     pub seeds: Vec<u64>,
     pub groups: Vec<GroupResult>,
+    /// Likely mistakes that are not errors (a computation-time trace in milliseconds), once
+    /// per cell that has them, as `group "NAME", cell LABEL: WARNING` (the same checks as
+    /// `guard sim`'s).
+    pub warnings: Vec<String>,
 }
 
 impl SweepReport {
@@ -430,7 +434,7 @@ pub fn run_sweep(grid: &Grid, progress: &(dyn Fn() + Sync)) -> Result<SweepRepor
             }
         }
     }
-    let outcomes: Vec<((usize, usize), RunOutcome)> = jobs
+    let outcomes: Vec<((usize, usize), RunOutcome, Vec<String>)> = jobs
         .par_iter()
         .map(|&(gi, ci, seed, mode)| {
             let cell = &grid.groups[gi].cells[ci];
@@ -445,6 +449,11 @@ pub fn run_sweep(grid: &Grid, progress: &(dyn Fn() + Sync)) -> Result<SweepRepor
             let run = run_mode(&setup, mode, Keep::default())?;
             progress();
             let s = run.summary;
+            let warnings = setup
+                .warnings
+                .iter()
+                .map(|w| format!("group {:?}, cell {}: {w}", grid.groups[gi].name, cell.label))
+                .collect();
             Ok((
                 (gi, ci),
                 RunOutcome {
@@ -455,6 +464,7 @@ pub fn run_sweep(grid: &Grid, progress: &(dyn Fn() + Sync)) -> Result<SweepRepor
                     end: s.end,
                     max_lateral_error_m: s.max_lateral_error_m,
                 },
+                warnings,
             ))
         })
         .collect::<Result<_, SimError>>()?;
@@ -473,14 +483,23 @@ pub fn run_sweep(grid: &Grid, progress: &(dyn Fn() + Sync)) -> Result<SweepRepor
                 .collect(),
         })
         .collect();
-    for ((gi, ci), o) in outcomes {
+    // Jobs run in any order; the warnings are listed once each, in grid order.
+    let mut warnings: Vec<((usize, usize), String)> = Vec::new();
+    for ((gi, ci), o, ws) in outcomes {
         groups[gi].cells[ci].runs.push(o);
+        for w in ws {
+            if !warnings.iter().any(|(_, x)| *x == w) {
+                warnings.push(((gi, ci), w));
+            }
+        }
     }
+    warnings.sort_by_key(|(at, _)| *at);
     Ok(SweepReport {
         grid: grid.path.clone(),
         base: grid.base_path.clone(),
         modes: grid.modes.clone(),
         seeds: grid.seeds.clone(),
         groups,
+        warnings: warnings.into_iter().map(|(_, w)| w).collect(),
     })
 }

@@ -194,7 +194,9 @@ fn field_err(field: &str, value: impl std::fmt::Display, why: impl Into<String>)
 /// kept at most that.
 fn derive_braking(guard: &mut GuardConfig, table: Option<&toml::Table>) {
     let given = |t: Option<&toml::Table>, key: &str| t.is_some_and(|t| t.contains_key(key));
-    let mr_table = table.and_then(|g| g.get("minimum_risk")).and_then(|t| t.as_table());
+    let mr_table = table
+        .and_then(|g| g.get("minimum_risk"))
+        .and_then(|t| t.as_table());
     if given(table, "mrm_decel_mps2") || given(mr_table, "safe_brake_mps2") {
         return;
     }
@@ -236,7 +238,10 @@ impl RunConfig {
             core::check_alias(g).map_err(|e| guard_err(e, &GuardConfig::default()))?;
         }
         let mut cfg: RunConfig = toml::from_str(text).map_err(toml_err)?;
-        derive_braking(&mut cfg.guard, table.get("guard").and_then(|g| g.as_table()));
+        derive_braking(
+            &mut cfg.guard,
+            table.get("guard").and_then(|g| g.as_table()),
+        );
         cfg.validate()?;
         cfg.guard.resolve_aliases();
         Ok(cfg)
@@ -392,7 +397,10 @@ mod tests {
         // A wet road: mu 0.5 brakes at 0.9 * 0.5 * g = 4.41 m/s^2, not more.
         let wet = RunConfig::from_toml_str("[guard.minimum_risk]\nfriction_mu = 0.5\n").unwrap();
         let b = wet.guard.minimum_risk.safe_brake_mps2;
-        assert!((b - 0.45 * plant::vehicle::GRAVITY_MPS2).abs() < 1e-12, "{b}");
+        assert!(
+            (b - 0.45 * plant::vehicle::GRAVITY_MPS2).abs() < 1e-12,
+            "{b}"
+        );
         // Weak brakes: the envelope's accel_min caps it.
         let weak = RunConfig::from_toml_str("[guard]\naccel_min_mps2 = -5.0\n").unwrap();
         assert_eq!(weak.guard.minimum_risk.safe_brake_mps2, 5.0);

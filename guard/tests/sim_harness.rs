@@ -342,8 +342,14 @@ fn a_sweep_names_a_cell_whose_trace_is_in_milliseconds() {
 fn scenario_vehicle_events_and_policy_values_out_of_range_are_named() {
     for (edit, key) in [
         ("[vehicle]\npreset = \"race_car\"\n", "vehicle.mass_kg"),
-        ("[vehicle]\npreset = \"race_car\"\n", "vehicle.k_delta_per_s"),
-        ("[vehicle]\npreset = \"race_car\"\n", "vehicle.brake_max_mps2"),
+        (
+            "[vehicle]\npreset = \"race_car\"\n",
+            "vehicle.k_delta_per_s",
+        ),
+        (
+            "[vehicle]\npreset = \"race_car\"\n",
+            "vehicle.brake_max_mps2",
+        ),
         ("[vehicle]\npreset = \"race_car\"\n", "vehicle.front_tire.d"),
         ("[events]\n", "events.max_slip_angle_rad"),
         ("[policy]\n", "policy.control_period_s"),

@@ -181,12 +181,16 @@ pub fn markdown(table: &[Param], prefix: &str) -> String {
     out
 }
 
-
 impl RangeError {
     /// The requirement without the key, for errors that name the field themselves:
     /// `must be a number in (0, 1e5], got 1e300`.
     pub fn requirement(&self) -> String {
-        format!("must be {} in {}, got {}", self.what, self.range, show(self.value))
+        format!(
+            "must be {} in {}, got {}",
+            self.what,
+            self.range,
+            show(self.value)
+        )
     }
 }
 
@@ -241,7 +245,10 @@ pub const SCENARIO: &[Param] = &[
     real("sensor_noise.position_m", Range::closed(0.0, 10.0)),
     real("sensor_noise.yaw_rad", Range::closed(0.0, 1.0)),
     real("sensor_noise.speed_mps", Range::closed(0.0, 10.0)),
-    real("sensor_noise.lateral_velocity_mps", Range::closed(0.0, 10.0)),
+    real(
+        "sensor_noise.lateral_velocity_mps",
+        Range::closed(0.0, 10.0),
+    ),
     real("sensor_noise.yaw_rate_radps", Range::closed(0.0, 10.0)),
     real("sensor_noise.steering_rad", Range::closed(0.0, 1.0)),
     real("events.off_track_margin_m", Range::closed(-100.0, 100.0)),

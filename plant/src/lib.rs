@@ -13,4 +13,5 @@ pub mod record;
 pub mod scenario;
 pub mod sim;
 pub mod track;
+pub mod track_gen;
 pub mod vehicle;

@@ -16,6 +16,7 @@ use crate::sim::{InitialState, Plant, PlantConfig, SensorNoise, SimError, MAX_DY
 
 pub use crate::ranges::{MAX_DURATION_S, MAX_LAPS, MAX_SPEED_MPS};
 use crate::track::{Track, TrackError};
+use crate::track_gen::GeneratedKind;
 use crate::vehicle::{ModelKind, Pacejka, VehicleError, VehicleParams};
 
 #[derive(Debug, thiserror::Error)]
@@ -49,7 +50,7 @@ fn invalid(field: impl Into<String>, reason: impl Into<String>) -> ScenarioError
     }
 }
 
-/// `[track]`: exactly one of `builtin`, `path` and `oval`.
+/// `[track]`: exactly one of `builtin`, `path`, `oval` and `generated`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrackSpec {
@@ -63,6 +64,19 @@ pub struct TrackSpec {
     /// radius: `oval = { straight_m = 900.0, turn_radius_m = 400.0, half_width_m = 6.0 }`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub oval: Option<OvalSpec>,
+    /// A generated track the policy has never seen ([`Track::generated`]):
+    /// `generated = { kind = "hairpins", seed = 3 }` (kinds: sweepers, constant_radius,
+    /// hairpins, chicanes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub generated: Option<GeneratedSpec>,
+}
+
+/// `[track] generated`: a family and a seed ([`crate::track_gen`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeneratedSpec {
+    pub kind: GeneratedKind,
+    pub seed: u64,
 }
 
 /// `[track] oval`: two straights joined by half circles ([`Track::oval`]).
@@ -334,33 +348,40 @@ impl Scenario {
     /// Range and consistency checks (the file system is only touched by [`Scenario::track`]
     /// and the delay sampler).
     pub fn validate(&self) -> Result<(), ScenarioError> {
-        match (&self.track.builtin, &self.track.path, &self.track.oval) {
-            (None, None, Some(o)) => {
-                Track::oval(
-                    o.straight_m,
-                    o.turn_radius_m,
-                    o.half_width_m,
-                    OVAL_SPACING_M,
-                )
-                .map_err(|e| invalid("track.oval", e.to_string()))?;
-            }
-            (Some(name), None, None) => {
-                if !Track::builtin_names().contains(&name.as_str()) {
-                    return Err(invalid(
-                        "track.builtin",
-                        format!(
-                            "unknown track {name:?} (known: {})",
-                            Track::builtin_names().join(", ")
-                        ),
-                    ));
-                }
-            }
-            (None, Some(_), None) => {}
-            _ => {
+        let t = &self.track;
+        let given = [
+            t.builtin.is_some(),
+            t.path.is_some(),
+            t.oval.is_some(),
+            t.generated.is_some(),
+        ]
+        .iter()
+        .filter(|&&g| g)
+        .count();
+        if given != 1 {
+            return Err(invalid(
+                "track",
+                "give exactly one of `builtin`, `path`, `oval` or `generated`",
+            ));
+        }
+        if let Some(o) = &t.oval {
+            Track::oval(
+                o.straight_m,
+                o.turn_radius_m,
+                o.half_width_m,
+                OVAL_SPACING_M,
+            )
+            .map_err(|e| invalid("track.oval", e.to_string()))?;
+        }
+        if let Some(name) = &t.builtin {
+            if !Track::builtin_names().contains(&name.as_str()) {
                 return Err(invalid(
-                    "track",
-                    "give exactly one of `builtin`, `path` or `oval`",
-                ))
+                    "track.builtin",
+                    format!(
+                        "unknown track {name:?} (known: {})",
+                        Track::builtin_names().join(", ")
+                    ),
+                ));
             }
         }
         let vehicle = self.vehicle.params()?;
@@ -452,19 +473,25 @@ impl Scenario {
     /// Loads the track.
     pub fn load_track(&self) -> Result<Track, ScenarioError> {
         Ok(
-            match (&self.track.builtin, &self.track.path, &self.track.oval) {
-                (Some(name), _, _) => Track::builtin(name)?,
-                (None, Some(path), _) => Track::load(&self.resolve_path(path))?,
-                (None, None, Some(o)) => Track::oval(
+            match (
+                &self.track.builtin,
+                &self.track.path,
+                &self.track.oval,
+                &self.track.generated,
+            ) {
+                (Some(name), _, _, _) => Track::builtin(name)?,
+                (None, Some(path), _, _) => Track::load(&self.resolve_path(path))?,
+                (None, None, Some(o), _) => Track::oval(
                     o.straight_m,
                     o.turn_radius_m,
                     o.half_width_m,
                     OVAL_SPACING_M,
                 )?,
-                (None, None, None) => {
+                (None, None, None, Some(g)) => Track::generated(g.kind, g.seed)?,
+                (None, None, None, None) => {
                     return Err(invalid(
                         "track",
-                        "give exactly one of `builtin`, `path` or `oval`",
+                        "give exactly one of `builtin`, `path`, `oval` or `generated`",
                     ))
                 }
             },

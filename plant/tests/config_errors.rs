@@ -364,3 +364,28 @@ fn example_scenarios_load_and_build() {
         );
     }
 }
+
+#[test]
+fn generated_track_in_a_scenario() {
+    let text = GOOD.replace(
+        "builtin = \"rounded_rectangle\"",
+        "generated = { kind = \"hairpins\", seed = 4 }",
+    );
+    let sc = Scenario::from_toml_str(&text).unwrap();
+    let track = sc.load_track().unwrap();
+    let direct = Track::generated(plant::track_gen::GeneratedKind::Hairpins, 4).unwrap();
+    assert_eq!(track.points(), direct.points());
+    // Two sources, or an unknown kind, are errors naming the field.
+    let both = GOOD.replace(
+        "builtin = \"rounded_rectangle\"",
+        "builtin = \"rounded_rectangle\"\ngenerated = { kind = \"hairpins\", seed = 4 }",
+    );
+    let e = Scenario::from_toml_str(&both).unwrap_err().to_string();
+    assert!(e.contains("track") && e.contains("exactly one"), "{e}");
+    let bad = GOOD.replace(
+        "builtin = \"rounded_rectangle\"",
+        "generated = { kind = \"spirals\", seed = 4 }",
+    );
+    let e = Scenario::from_toml_str(&bad).unwrap_err().to_string();
+    assert!(e.contains("spirals"), "{e}");
+}

@@ -22,6 +22,11 @@
 //!    through the safety envelope ([`crate::plan_buffer`], [`crate::envelope`]);
 //! 7. measure `t_c` (from `t0` to when the plan is in the buffer) and update the estimator.
 //!
+//! Steps 4-5 are the plan stage, behind the [`crate::planner::Planner`] trait (Plan B above;
+//! passthrough; Plan A, the tube MPC, which asks no policy): `plan` runs the stages estimate ->
+//! state check -> shift -> policy queries -> plan -> envelope, `commit` the buffer (see
+//! docs/architecture.md).
+//!
 //! The watchdog ([`crate::watchdog`]) decides whose plan is written: the primary's, the
 //! backup's, or none (minimum-risk manoeuvre: the pre-compensator plays out the buffer and then
 //! brakes with the steering held).
@@ -82,6 +87,7 @@ use crate::envelope::{Envelope, EnvelopeCommand, EnvelopeLimits};
 use crate::estimators::{from_spec, DelayEstimator, EstimateError};
 use crate::minimum_risk::{MinimumRiskConfig, MinimumRiskPlanner, Strategy, VerifiedPath};
 use crate::plan_buffer::{PlanBuffer, PlanCommand};
+use crate::planner::{NominalPlan, Passthrough, PlanB, PlanInput, Planner, PolicyUse, SlotTiming};
 use crate::policy::{Plausibility, Policy, PolicyAnswer};
 use crate::precompensator::{CommandSink, Precompensator, SharedPlan};
 use crate::rollout::{
@@ -89,7 +95,7 @@ use crate::rollout::{
 };
 use crate::shift::shift_state;
 use crate::state_check::{StateCheck, StateCheckConfig, StateCheckCounters};
-use crate::step_response_qp::{QpError, QpParams, QpPath, QpReport, QpStatus, StepResponseQp};
+use crate::step_response_qp::{QpError, QpParams, QpPath, QpReport, QpStatus};
 use crate::watchdog::{CycleHealth, Fault, Transition, Watchdog, WatchdogParams};
 
 /// What the primary's plan is made of.
@@ -492,6 +498,27 @@ impl FilterView {
     };
 }
 
+/// Stage 1's result.
+#[derive(Debug, Clone, Copy)]
+struct Estimate {
+    compensate: bool,
+    tc_hat_s: f64,
+    td_hat_s: f64,
+    filter: FilterView,
+}
+
+/// Stage 2's result.
+#[derive(Debug, Clone, Copy)]
+struct Start {
+    /// `x̃_0` (the measured state without compensation).
+    x0: KinematicState,
+    first_slot_ns: u64,
+    /// Plant time of `x0`.
+    shift_to_ns: u64,
+    /// The envelope's steering range in the first slot.
+    first_range: Option<(f64, f64)>,
+}
+
 /// A plan computed by [`GuardCore::plan`], not yet in the buffer.
 #[derive(Debug, Clone)]
 pub struct PendingPlan {
@@ -606,14 +633,16 @@ pub struct GuardCore {
     primary: Box<dyn Policy>,
     backup: Option<Box<dyn Policy>>,
     estimator: Option<Box<dyn DelayEstimator + Send>>,
-    qp: StepResponseQp,
+    /// The plan stage ([`crate::planner`]): Plan B, passthrough or Plan A.
+    planner: Box<dyn Planner>,
+    /// The planner's output of the current cycle (allocated once).
+    nominal: Box<NominalPlan>,
     rollout: Rollout,
     backup_rollout: Rollout,
     watchdog: Watchdog,
     state_check: StateCheck,
     shared: Arc<SharedPlan>,
     fill_envelope: Envelope,
-    u_ref: [f64; MAX_HORIZON],
     /// The path of the plan being computed (promoted to `verified_path` when written).
     candidate_path: (u64, VerifiedPath),
     /// The path of the last plan written for a healthy policy (the minimum-risk manoeuvre's).
@@ -652,10 +681,32 @@ impl GuardCore {
         backup: Option<Box<dyn Policy>>,
     ) -> Result<Self, ConfigError> {
         cfg.validate()?;
+        let planner: Box<dyn Planner> = match cfg.plan {
+            PlanMode::PlanB => Box::new(PlanB::new(cfg.qp_params())?),
+            PlanMode::Passthrough => Box::new(Passthrough),
+        };
+        Self::with_planner(cfg, planner, primary, backup)
+    }
+
+    /// A core with its own `planner` (e.g. Plan A with its reference path and obstacles, which
+    /// a configuration alone cannot give). `cfg.plan` must name the planner's mode.
+    pub fn with_planner(
+        cfg: GuardConfig,
+        planner: Box<dyn Planner>,
+        primary: Box<dyn Policy>,
+        backup: Option<Box<dyn Policy>>,
+    ) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        if planner.mode() != cfg.plan {
+            return Err(field_err(
+                "plan",
+                format!("{:?}", cfg.plan),
+                "does not name the planner given",
+            ));
+        }
         let mut cfg = cfg;
         cfg.resolve_aliases();
         let estimator = build_estimator(&cfg.delay)?;
-        let qp = StepResponseQp::new(cfg.qp_params())?;
         let dt_ns = secs_to_ns(cfg.dt_s);
         let history_ns = secs_to_ns(cfg.buffer_history_s);
         // Each plan leaves at most one cut slot behind; plans come at most once per cycle.
@@ -677,11 +728,11 @@ impl GuardCore {
             primary,
             backup,
             estimator,
-            qp,
+            planner,
+            nominal: Box::default(),
             rollout: Rollout::default(),
             backup_rollout: Rollout::default(),
             shared,
-            u_ref: [0.0; MAX_HORIZON],
             candidate_path: (0, VerifiedPath::default()),
             verified_path: VerifiedPath::default(),
             path_changed: false,
@@ -825,7 +876,7 @@ impl GuardCore {
         cfg.q_ac = q_ac;
         cfg.r_ac = r_ac;
         cfg.validate()?;
-        self.qp.set_params(cfg.qp_params())?;
+        self.planner.set_qp_params(cfg.qp_params())?;
         self.cfg = cfg;
         Ok(())
     }
@@ -853,15 +904,8 @@ impl GuardCore {
         let span = tracing::debug_span!("cycle", id = self.cycle_id);
         let _enter = span.enter();
 
-        let plan_b = self.cfg.plan == PlanMode::PlanB;
-        let compensate = plan_b && self.estimator.is_some();
-        let tc_hat_s = if compensate { self.tc_bound_s() } else { 0.0 };
-        let td_hat_s = if compensate {
-            tc_hat_s + self.cfg.t_a_s
-        } else {
-            0.0
-        };
-        let filter = self.filter_view();
+        // Stage 1, estimate: t̂_c and t̂_d (0 without compensation).
+        let est = self.estimate();
         let mut pending = PendingPlan {
             cycle_id: self.cycle_id,
             started_ns: t0,
@@ -873,9 +917,9 @@ impl GuardCore {
             source: CommandSource::MinimumRisk,
             mode: GuardMode::MinimumRisk,
             active_policy: [0; ipc_schema::POLICY_NAME_CAPACITY],
-            tc_estimate_s: tc_hat_s,
-            td_estimate_s: td_hat_s,
-            filter,
+            tc_estimate_s: est.tc_hat_s,
+            td_estimate_s: est.td_hat_s,
+            filter: est.filter,
             qp: None,
             fault: None,
             transition: None,
@@ -884,6 +928,7 @@ impl GuardCore {
         };
         let before = self.watchdog.counters().transitions;
 
+        // The state check: a refused state is planned on by nobody.
         if let Err(f) = self.state_check.check(state, t0) {
             tracing::warn!(fault = %f, "state refused");
             pending.fault = Some(f.clone());
@@ -903,103 +948,20 @@ impl GuardCore {
         self.last_good = Some(*state);
         self.shared.set_measured_speed_mps(state.speed_mps);
 
-        // Step 2-3: where the plan starts and the state it starts from.
-        let first_slot_ns = t0.saturating_add(secs_to_ns(tc_hat_s));
-        let shift_to_ns = if compensate {
-            first_slot_ns.saturating_add(self.t_a_ns)
-        } else {
-            state.stamp_ns
-        };
-        let measured = kinematic_from_state(state);
-        let (x0, first_range) = {
-            let buf = self.shared.buffer();
-            let x0 = if compensate {
-                let s = shift_state(
-                    &self.model,
-                    &measured,
-                    state.stamp_ns,
-                    shift_to_ns,
-                    self.t_a_ns,
-                    &buf,
-                    self.cfg.shift_substep_s,
-                );
-                pending.shifted = Some(s.state);
-                s.state
-            } else {
-                measured
-            };
-            // The envelope's rate history: what the buffer forwards during the slot before
-            // this plan's first (passthrough: before this cycle's start, the earliest its
-            // command can be valid).
-            let first_at = if plan_b { first_slot_ns } else { t0 };
-            self.fill_envelope
-                .seed_history(buf.steering_changes(first_at.saturating_sub(self.dt_ns), first_at));
-            (x0, self.fill_envelope.steering_range_rad(first_at))
-        };
+        // Stage 2, shift: where the plan starts and the state it starts from.
+        let start = self.shift(state, t0, &est, &mut pending);
 
-        // Step 4: rollouts (primary always: plan or recovery probe; backup when needed).
-        let deadlines = Deadlines {
-            per_query_ns: secs_to_ns(self.cfg.query_deadline_s),
-            cycle_deadline_ns: t0.saturating_add(secs_to_ns(self.cfg.cycle_deadline_s)),
-        };
-        let spec = RolloutSpec {
-            params: &self.model,
-            dt_s: self.cfg.dt_s,
-            horizon: if plan_b { self.cfg.horizon } else { 1 },
-            start_ns: shift_to_ns,
-            measured: state,
-            plausibility: &self.cfg.plausibility,
-            deadlines,
-            cycle_id: self.cycle_id,
-        };
-        let primary_res = run_policy(
-            plan_b,
-            &mut self.rollout,
-            &spec,
-            &x0,
-            state,
-            &mut *self.primary,
-            clock,
-        );
-        let has_backup = self.backup.is_some();
-        let backup_res = if self.watchdog.wants_backup(primary_res.is_ok(), has_backup) {
-            self.backup.as_deref_mut().map(|b| {
-                run_policy(
-                    plan_b,
-                    &mut self.backup_rollout,
-                    &spec,
-                    &x0,
-                    state,
-                    b,
-                    clock,
-                )
-            })
-        } else {
-            None
-        };
-        pending.fault = primary_res
-            .as_ref()
-            .err()
-            .cloned()
-            .or_else(|| backup_res.as_ref().and_then(|r| r.as_ref().err().cloned()));
-        if let Some(f) = &pending.fault {
-            tracing::debug!(fault = %f, "policy fault");
-        }
-        let mode = self.watchdog.observe(&CycleHealth {
-            state: None,
-            primary: Some(primary_res),
-            backup: backup_res,
-        });
-        pending.mode = self.display_mode(mode);
-        pending.transition = self.new_transition(before);
+        // The policy queries the planner needs (primary always: plan or recovery probe; backup
+        // when the watchdog wants it), and the watchdog's verdict on them.
+        let mode = self.query_policies(state, t0, &start, clock, &mut pending, before);
 
-        // Step 5: the plan of the mode in force.
+        // Stage 3, plan: the planner of the mode in force.
         let (source, use_backup) = match mode {
             GuardMode::Primary | GuardMode::Passthrough => (
-                if plan_b {
-                    CommandSource::Primary
-                } else {
+                if self.planner.policy_use() == PolicyUse::OneQueryOnMeasured {
                     CommandSource::Passthrough
+                } else {
+                    CommandSource::Primary
                 },
                 false,
             ),
@@ -1022,130 +984,247 @@ impl GuardCore {
             b
         });
         pending.source = source;
-        let rollout = if use_backup {
-            &self.backup_rollout
-        } else {
-            &self.rollout
+        let rollout = match self.planner.policy_use() {
+            PolicyUse::None => None,
+            _ if use_backup => Some(&self.backup_rollout),
+            _ => Some(&self.rollout),
         };
-        if plan_b {
-            let n = rollout.len();
-            rollout.steering_into(&mut self.u_ref[..n]);
-            let u_start = x0.delta_a_rad;
-            // No history (start-up): no rate bound on the first slot.
-            let (lo, hi) = first_range.unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
-            let report = match self
-                .qp
-                .solve_with_first_range(&self.u_ref[..n], u_start, lo, hi)
-            {
-                Ok(r) => r,
-                Err(e) => {
-                    // Only a length mismatch can get here (n < N after a fault): keep û.
-                    tracing::error!(error = %e, "QP not run");
-                    let mid = if lo.is_finite() && hi.is_finite() {
-                        0.5 * (lo + hi)
-                    } else {
-                        u_start
-                    };
-                    self.qp.feasible_fallback(&self.u_ref[..n], mid);
-                    QpReport {
-                        status: QpStatus::Failed,
-                        path: QpPath::Fallback,
-                        iterations: 0,
-                        active_bounds: 0,
-                        solve_time_s: 0.0,
-                        cost: f64::NAN,
-                    }
-                }
-            };
-            pending.qp = Some(report);
+        let input = PlanInput {
+            model: &self.model,
+            dt_s: self.cfg.dt_s,
+            horizon: self.cfg.horizon,
+            measured: state,
+            x0: &start.x0,
+            started_ns: t0,
+            first_slot_ns: start.first_slot_ns,
+            tc_hat_s: est.tc_hat_s,
+            td_hat_s: est.td_hat_s,
+            first_steering_range_rad: start.first_range,
+            rollout,
+        };
+        self.nominal.clear();
+        let planned = self.planner.plan(&input, &mut self.nominal);
+        pending.qp = self.nominal.qp;
+        if let Some(report) = self.nominal.qp {
             match report.path {
                 QpPath::Unconstrained => self.counters.qp_unconstrained += 1,
                 QpPath::ActiveSet => self.counters.qp_active_set += 1,
                 QpPath::Clarabel => self.counters.qp_clarabel += 1,
                 QpPath::Fallback => {}
             }
-            if report.status == QpStatus::Failed {
-                // Counted, logged, flagged, and never executed: the cycle is faulty and writes
-                // nothing, so the rest of the last verified plan plays out (bounded by the
-                // buffer's end), then the minimum-risk manoeuvre.
-                self.counters.qp_failures += 1;
-                let fault = Fault::QpFailed {
-                    status: report.status,
-                };
-                tracing::warn!(
-                    failures = self.counters.qp_failures,
-                    iterations = report.iterations,
-                    "Plan-B QP failed; nothing planned this cycle"
-                );
-                let mode = self.watchdog.plan_failed(fault.clone());
-                pending.fault.get_or_insert(fault);
-                pending.mode = self.display_mode(mode);
-                pending.transition = self.new_transition(before);
-                pending.active_policy = [0; ipc_schema::POLICY_NAME_CAPACITY];
-                pending.source = CommandSource::MinimumRisk;
-                if mode == GuardMode::MinimumRisk {
-                    self.plan_minimum_risk(&mut pending, Some(state), t0);
-                }
-                pending.planned_ns = clock.now_ns();
-                return pending;
-            }
-            let u = self.qp.solution();
-            let states = rollout.states();
-            let end_kappa = rollout
-                .actions()
-                .last()
-                .map_or(0.0, |a| self.model.curvature_per_m(a.steering_rad));
-            self.candidate_path.0 = self.cycle_id;
-            self.candidate_path.1.set(states, end_kappa);
-            for k in 0..n {
-                let speed = states[k]
-                    .v_mps
-                    .max(states[k + 1].v_mps)
-                    .max(state.speed_mps.abs());
-                let valid_from = first_slot_ns.saturating_add(self.dt_ns.saturating_mul(k as u64));
-                let v = self.fill_envelope.apply(
-                    EnvelopeCommand {
-                        steering_rad: u[k],
-                        accel_mps2: rollout.actions()[k].accel_mps2,
-                    },
-                    valid_from,
-                    speed,
-                );
-                pending.plan_clamps += u32::from(v.clamped);
-                pending.commands[k] = PlanCommand {
-                    steering_rad: v.command.steering_rad,
-                    accel_mps2: v.command.accel_mps2,
-                    speed_mps: speed,
-                };
-            }
-            pending.len = n;
-            pending.first_slot = FirstSlot::At(first_slot_ns);
-        } else {
-            let a = rollout.actions()[0];
-            // Valid from the commit; the envelope's rate bound is measured from the start of
-            // this cycle, the earliest the command can be valid.
-            let v = self.fill_envelope.apply(
-                EnvelopeCommand {
-                    steering_rad: a.steering_rad,
-                    accel_mps2: a.accel_mps2,
-                },
-                t0,
-                state.speed_mps.abs(),
-            );
-            pending.plan_clamps += u32::from(v.clamped);
-            let c = PlanCommand {
-                steering_rad: v.command.steering_rad,
-                accel_mps2: v.command.accel_mps2,
-                speed_mps: state.speed_mps.abs(),
-            };
-            pending.commands[..self.cfg.horizon].fill(c);
-            pending.len = self.cfg.horizon;
-            pending.first_slot = FirstSlot::OnCommit;
         }
+        if let Err(fault) = planned {
+            // Counted, logged, flagged, and never executed: the cycle is faulty and writes
+            // nothing, so the rest of the last verified plan plays out (bounded by the buffer's
+            // end), then the minimum-risk manoeuvre.
+            self.counters.qp_failures += 1;
+            tracing::warn!(failures = self.counters.qp_failures, fault = %fault, "no plan this cycle");
+            let mode = self.watchdog.plan_failed(fault.clone());
+            pending.fault.get_or_insert(fault);
+            pending.mode = self.display_mode(mode);
+            pending.transition = self.new_transition(before);
+            pending.active_policy = [0; ipc_schema::POLICY_NAME_CAPACITY];
+            pending.source = CommandSource::MinimumRisk;
+            if mode == GuardMode::MinimumRisk {
+                self.plan_minimum_risk(&mut pending, Some(state), t0);
+            }
+            pending.planned_ns = clock.now_ns();
+            return pending;
+        }
+        if self.nominal.path_len > 0 {
+            self.candidate_path.0 = self.cycle_id;
+            self.candidate_path
+                .1
+                .set(self.nominal.path(), self.nominal.end_curvature_per_m);
+        }
+
+        // Stage 4, envelope: every command through the safety envelope at its slot's time
+        // (stage 5, the buffer, is [`GuardCore::commit`]).
+        self.envelope_into(&mut pending, start.first_slot_ns);
         pending.planned_ns = clock.now_ns();
         pending
     }
 
+    /// Stage 1: `t̂_c` from the estimator, `t̂_d = t̂_c + t_a`; both 0 when the planner does
+    /// not shift or there is no estimator (`delay = "none"`).
+    fn estimate(&self) -> Estimate {
+        let compensate =
+            self.planner.slot_timing() == SlotTiming::Shifted && self.estimator.is_some();
+        let tc_hat_s = if compensate { self.tc_bound_s() } else { 0.0 };
+        Estimate {
+            compensate,
+            tc_hat_s,
+            td_hat_s: if compensate {
+                tc_hat_s + self.cfg.t_a_s
+            } else {
+                0.0
+            },
+            filter: self.filter_view(),
+        }
+    }
+
+    /// Stage 2: the first slot `t0 + t̂_c`, the state shifted to `t0 + t̂_d` through the
+    /// buffer (the measured state without compensation), and the envelope's rate history
+    /// before the first slot.
+    fn shift(
+        &mut self,
+        state: &VehicleState,
+        t0: u64,
+        est: &Estimate,
+        pending: &mut PendingPlan,
+    ) -> Start {
+        let first_slot_ns = t0.saturating_add(secs_to_ns(est.tc_hat_s));
+        let shift_to_ns = if est.compensate {
+            first_slot_ns.saturating_add(self.t_a_ns)
+        } else {
+            state.stamp_ns
+        };
+        let measured = kinematic_from_state(state);
+        let buf = self.shared.buffer();
+        let x0 = if est.compensate {
+            let s = shift_state(
+                &self.model,
+                &measured,
+                state.stamp_ns,
+                shift_to_ns,
+                self.t_a_ns,
+                &buf,
+                self.cfg.shift_substep_s,
+            );
+            pending.shifted = Some(s.state);
+            s.state
+        } else {
+            measured
+        };
+        // The envelope's rate history: what the buffer forwards during the slot before this
+        // plan's first (without compensation the first slot is `t0`, the earliest a command
+        // can be valid).
+        self.fill_envelope.seed_history(
+            buf.steering_changes(first_slot_ns.saturating_sub(self.dt_ns), first_slot_ns),
+        );
+        Start {
+            x0,
+            first_slot_ns,
+            shift_to_ns,
+            first_range: self.fill_envelope.steering_range_rad(first_slot_ns),
+        }
+    }
+
+    /// The policy queries of [`Planner::policy_use`] and the watchdog's mode after them.
+    fn query_policies(
+        &mut self,
+        state: &VehicleState,
+        t0: u64,
+        start: &Start,
+        clock: &dyn Clock,
+        pending: &mut PendingPlan,
+        before: u64,
+    ) -> GuardMode {
+        let use_ = self.planner.policy_use();
+        let (primary_res, backup_res) = if use_ == PolicyUse::None {
+            // No policy: the planner itself is the primary; its failures reach the watchdog
+            // through `plan_failed`.
+            (Ok(()), None)
+        } else {
+            let deadlines = Deadlines {
+                per_query_ns: secs_to_ns(self.cfg.query_deadline_s),
+                cycle_deadline_ns: t0.saturating_add(secs_to_ns(self.cfg.cycle_deadline_s)),
+            };
+            let spec = RolloutSpec {
+                params: &self.model,
+                dt_s: self.cfg.dt_s,
+                horizon: if use_ == PolicyUse::Rollout {
+                    self.cfg.horizon
+                } else {
+                    1
+                },
+                start_ns: start.shift_to_ns,
+                measured: state,
+                plausibility: &self.cfg.plausibility,
+                deadlines,
+                cycle_id: self.cycle_id,
+            };
+            let primary_res = run_policy(
+                use_,
+                &mut self.rollout,
+                &spec,
+                &start.x0,
+                state,
+                &mut *self.primary,
+                clock,
+            );
+            let has_backup = self.backup.is_some();
+            let backup_res = if self.watchdog.wants_backup(primary_res.is_ok(), has_backup) {
+                self.backup.as_deref_mut().map(|b| {
+                    run_policy(
+                        use_,
+                        &mut self.backup_rollout,
+                        &spec,
+                        &start.x0,
+                        state,
+                        b,
+                        clock,
+                    )
+                })
+            } else {
+                None
+            };
+            (primary_res, backup_res)
+        };
+        pending.fault = primary_res
+            .as_ref()
+            .err()
+            .cloned()
+            .or_else(|| backup_res.as_ref().and_then(|r| r.as_ref().err().cloned()));
+        if let Some(f) = &pending.fault {
+            tracing::debug!(fault = %f, "policy fault");
+        }
+        let mode = self.watchdog.observe(&CycleHealth {
+            state: None,
+            primary: Some(primary_res),
+            backup: backup_res,
+        });
+        pending.mode = self.display_mode(mode);
+        pending.transition = self.new_transition(before);
+        mode
+    }
+
+    /// Stage 4: the nominal plan through the fill envelope into `pending`, slot `k` valid from
+    /// `first_slot_ns + k dt`; a [`SlotTiming::OnCommit`] plan's one command repeated for the
+    /// horizon and valid from its commit.
+    fn envelope_into(&mut self, pending: &mut PendingPlan, first_slot_ns: u64) {
+        let n = self.nominal.len;
+        for k in 0..n {
+            let c = self.nominal.commands[k];
+            let valid_from = first_slot_ns.saturating_add(self.dt_ns.saturating_mul(k as u64));
+            let v = self.fill_envelope.apply(
+                EnvelopeCommand {
+                    steering_rad: c.steering_rad,
+                    accel_mps2: c.accel_mps2,
+                },
+                valid_from,
+                c.speed_mps,
+            );
+            pending.plan_clamps += u32::from(v.clamped);
+            pending.commands[k] = PlanCommand {
+                steering_rad: v.command.steering_rad,
+                accel_mps2: v.command.accel_mps2,
+                speed_mps: c.speed_mps,
+            };
+        }
+        match self.planner.slot_timing() {
+            SlotTiming::Shifted => {
+                pending.len = n;
+                pending.first_slot = FirstSlot::At(first_slot_ns);
+            }
+            SlotTiming::OnCommit => {
+                let c = pending.commands[0];
+                pending.commands[..self.cfg.horizon].fill(c);
+                pending.len = self.cfg.horizon;
+                pending.first_slot = FirstSlot::OnCommit;
+            }
+        }
+    }
     /// Steps 6-7: writes `plan` into the buffer as available at `available_ns`, takes
     /// `t_c = available_ns - t0`, updates the estimator, returns the cycle's record.
     pub fn commit(&mut self, plan: PendingPlan, available_ns: u64) -> CycleReport {
@@ -1387,7 +1466,7 @@ impl GuardCore {
 /// Plan B: the N-step rollout from the shifted state. Passthrough: one query on the raw
 /// measured state (stored as a one-step rollout).
 fn run_policy(
-    plan_b: bool,
+    use_: PolicyUse,
     rollout: &mut Rollout,
     spec: &RolloutSpec<'_>,
     x0: &KinematicState,
@@ -1395,7 +1474,7 @@ fn run_policy(
     policy: &mut dyn Policy,
     clock: &dyn Clock,
 ) -> Result<(), Fault> {
-    if plan_b {
+    if use_ == PolicyUse::Rollout {
         rollout.run(spec, x0, policy, clock)
     } else {
         let a = query_checked(policy, spec.cycle_id, raw, spec, clock)?;
@@ -2005,8 +2084,15 @@ mod tests {
         // if it had given up.)
         let mut p = core.config().qp_params();
         p.r_ac = 1e300;
-        core.qp.set_params(p).unwrap();
-        core.qp.set_fast_path(false);
+        core.planner
+            .step_response_qp_mut()
+            .unwrap()
+            .set_params(p)
+            .unwrap();
+        core.planner
+            .step_response_qp_mut()
+            .unwrap()
+            .set_fast_path(false);
         for k in 10..20 {
             let s = straight(k, 0);
             clock.set_ns(s.stamp_ns + MS);
@@ -2039,8 +2125,16 @@ mod tests {
         let failures = core.counters().qp_failures;
         assert!(failures >= 3, "{failures}");
         // Valid weights again: back to the primary after K = 2 cycles with a solved QP.
-        core.qp.set_params(core.config().qp_params()).unwrap();
-        core.qp.set_fast_path(true);
+        let p = core.config().qp_params();
+        core.planner
+            .step_response_qp_mut()
+            .unwrap()
+            .set_params(p)
+            .unwrap();
+        core.planner
+            .step_response_qp_mut()
+            .unwrap()
+            .set_fast_path(true);
         let modes: Vec<GuardMode> = (20..24)
             .map(|k| {
                 let s = straight(k, 0);

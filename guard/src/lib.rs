@@ -27,6 +27,7 @@ pub mod mlp_policy;
 pub mod model_monitor;
 pub mod plan_a;
 pub mod plan_buffer;
+pub mod planner;
 pub mod planning;
 pub mod policy;
 pub mod precompensator;

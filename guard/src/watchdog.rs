@@ -52,6 +52,13 @@ pub enum Fault {
     QpFailed {
         status: crate::step_response_qp::QpStatus,
     },
+    /// A planner other than Plan B found no plan (Plan A: the tube MPC's QP failed or its
+    /// inputs were unusable).
+    #[error("planner {planner} found no plan ({why}); nothing planned this cycle")]
+    PlanFailed {
+        planner: &'static str,
+        why: &'static str,
+    },
     #[error("implausible plant state: {quantity} {value:.4} beyond the bound {bound:.4} over {dt_s:.3} s")]
     ImplausibleState {
         quantity: &'static str,
@@ -72,7 +79,7 @@ impl Fault {
             Fault::InvalidState => T::FAULT_INVALID_STATE,
             Fault::PlantEpochChange { .. } => T::FAULT_PLANT_EPOCH,
             Fault::FutureState { .. } => T::FAULT_FUTURE_STATE,
-            Fault::QpFailed { .. } => T::FAULT_QP_FAILED,
+            Fault::QpFailed { .. } | Fault::PlanFailed { .. } => T::FAULT_QP_FAILED,
             Fault::ImplausibleState { .. } => T::FAULT_IMPLAUSIBLE_STATE,
         }
     }

@@ -86,7 +86,7 @@ use crate::clock::{diff_s, secs_to_ns, Clock};
 use crate::envelope::{Envelope, EnvelopeCommand, EnvelopeLimits};
 use crate::estimators::{from_spec, DelayEstimator, EstimateError};
 use crate::minimum_risk::{MinimumRiskConfig, MinimumRiskPlanner, Strategy, VerifiedPath};
-use crate::plan_buffer::{PlanBuffer, PlanCommand};
+use crate::plan_buffer::{PlanBuffer, PlanCommand, SlotFeedback};
 use crate::planner::{NominalPlan, Passthrough, PlanB, PlanInput, Planner, PolicyUse, SlotTiming};
 use crate::policy::{Plausibility, Policy, PolicyAnswer};
 use crate::precompensator::{CommandSink, Precompensator, SharedPlan};
@@ -107,6 +107,11 @@ pub enum PlanMode {
     /// The unguarded baseline: the policy's own command, no compensation.
     #[serde(rename = "passthrough")]
     Passthrough,
+    /// Plan A: the delay-aware robust tube MPC (`guard::plan_a`), no policy. Needs a reference
+    /// path and obstacles: build the core with [`GuardCore::with_planner`] and
+    /// [`crate::plan_a::planner::PlanA`].
+    #[serde(rename = "a")]
+    PlanA,
 }
 
 /// The guard's own prediction model (Eq. 1), which may differ from the plant.
@@ -221,6 +226,8 @@ pub struct GuardConfig {
     pub plausibility: Plausibility,
     pub state_check: StateCheckConfig,
     pub minimum_risk: MinimumRiskConfig,
+    /// Plan A's settings (used with `plan = "a"`; `guard::plan_a::planner::PlanAConfig`).
+    pub plan_a: crate::plan_a::planner::PlanAConfig,
 }
 
 impl Default for GuardConfig {
@@ -250,6 +257,7 @@ impl Default for GuardConfig {
             plausibility: Plausibility::default(),
             state_check: StateCheckConfig::default(),
             minimum_risk: MinimumRiskConfig::default(),
+            plan_a: Default::default(),
         }
     }
 }
@@ -271,6 +279,8 @@ pub enum ConfigError {
     Qp(#[from] QpError),
     #[error("guard config: {0}")]
     Range(#[from] crate::ranges::RangeError),
+    #[error("{0}")]
+    PlanA(String),
 }
 
 fn field_err(field: &'static str, value: impl ToString, why: &'static str) -> ConfigError {
@@ -415,6 +425,11 @@ impl GuardConfig {
         }
         build_estimator(&self.delay)?;
         self.qp_params().validate()?;
+        if self.plan == PlanMode::PlanA {
+            self.plan_a
+                .validate(self.horizon)
+                .map_err(|e| ConfigError::PlanA(e.to_string()))?;
+        }
         Ok(())
     }
 
@@ -528,6 +543,8 @@ pub struct PendingPlan {
     state_stamp_ns: u64,
     first_slot: FirstSlot,
     commands: [PlanCommand; MAX_HORIZON],
+    /// Plan A's ancillary feedback per slot (none for Plan B).
+    feedback: [Option<SlotFeedback>; MAX_HORIZON],
     len: usize,
     source: CommandSource,
     mode: GuardMode,
@@ -684,6 +701,13 @@ impl GuardCore {
         let planner: Box<dyn Planner> = match cfg.plan {
             PlanMode::PlanB => Box::new(PlanB::new(cfg.qp_params())?),
             PlanMode::Passthrough => Box::new(Passthrough),
+            PlanMode::PlanA => {
+                return Err(field_err(
+                    "plan",
+                    "a",
+                    "needs a reference path: build the core with GuardCore::with_planner and plan_a::planner::PlanA",
+                ))
+            }
         };
         Self::with_planner(cfg, planner, primary, backup)
     }
@@ -913,6 +937,7 @@ impl GuardCore {
             state_stamp_ns: state.stamp_ns,
             first_slot: FirstSlot::OnCommit,
             commands: [PlanCommand::default(); MAX_HORIZON],
+            feedback: [None; MAX_HORIZON],
             len: 0,
             source: CommandSource::MinimumRisk,
             mode: GuardMode::MinimumRisk,
@@ -947,6 +972,7 @@ impl GuardCore {
         }
         self.last_good = Some(*state);
         self.shared.set_measured_speed_mps(state.speed_mps);
+        self.shared.set_measured_state(state);
 
         // Stage 2, shift: where the plan starts and the state it starts from.
         let start = self.shift(state, t0, &est, &mut pending);
@@ -996,6 +1022,7 @@ impl GuardCore {
             measured: state,
             x0: &start.x0,
             started_ns: t0,
+            x0_ns: start.shift_to_ns,
             first_slot_ns: start.first_slot_ns,
             tc_hat_s: est.tc_hat_s,
             td_hat_s: est.td_hat_s,
@@ -1214,6 +1241,7 @@ impl GuardCore {
         }
         match self.planner.slot_timing() {
             SlotTiming::Shifted => {
+                pending.feedback[..n].copy_from_slice(&self.nominal.feedback[..n]);
                 pending.len = n;
                 pending.first_slot = FirstSlot::At(first_slot_ns);
             }
@@ -1238,10 +1266,11 @@ impl GuardCore {
                 FirstSlot::At(t) => t,
                 FirstSlot::OnCommit => available_ns,
             };
-            let outcome = self.shared.buffer().write_plan(
+            let outcome = self.shared.buffer().write_plan_with_feedback(
                 first,
                 self.dt_ns,
                 plan.commands(),
+                &plan.feedback[..plan.len],
                 plan.source,
                 available_ns,
             );
@@ -1457,7 +1486,7 @@ impl GuardCore {
     fn display_mode(&self, m: GuardMode) -> GuardMode {
         match (m, self.cfg.plan) {
             (GuardMode::Primary, PlanMode::Passthrough) => GuardMode::Passthrough,
-            (GuardMode::Passthrough, PlanMode::PlanB) => GuardMode::Primary,
+            (GuardMode::Passthrough, PlanMode::PlanB | PlanMode::PlanA) => GuardMode::Primary,
             (m, _) => m,
         }
     }

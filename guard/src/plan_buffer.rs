@@ -17,6 +17,7 @@
 //! Storage is a vector of fixed capacity allocated once; writing never allocates.
 
 use ipc_schema::CommandSource;
+use plant::kinematic::KinematicState;
 
 /// One command of a plan, as handed to [`PlanBuffer::write_plan`].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -27,6 +28,59 @@ pub struct PlanCommand {
     pub speed_mps: f64,
 }
 
+/// The tube MPC's ancillary feedback for one slot (paper, Eq. 2: `u = ū + K (x - x̄)`): the
+/// nominal states at the start and end of the slot's nominal interval (the times the plan
+/// predicted them for, i.e. when the slot's command takes effect), and the gain, 2×5 with rows
+/// `[a, δ]` and columns `[p_x, p_y, θ, v, δ_a]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlotFeedback {
+    pub x_bar: KinematicState,
+    pub x_bar_end: KinematicState,
+    pub nominal_start_ns: u64,
+    pub nominal_end_ns: u64,
+    pub gain: [[f64; 5]; 2],
+}
+
+impl SlotFeedback {
+    /// `x̄` at `t_ns`, linearly interpolated over the nominal interval (clamped to it).
+    pub fn x_bar_at(&self, t_ns: u64) -> KinematicState {
+        let span = self
+            .nominal_end_ns
+            .saturating_sub(self.nominal_start_ns)
+            .max(1) as f64;
+        let f = (t_ns.saturating_sub(self.nominal_start_ns) as f64 / span).clamp(0.0, 1.0);
+        let (a, b) = (&self.x_bar, &self.x_bar_end);
+        let l = |p: f64, q: f64| p + (q - p) * f;
+        KinematicState {
+            x_m: l(a.x_m, b.x_m),
+            y_m: l(a.y_m, b.y_m),
+            yaw_rad: a.yaw_rad + plant::track::wrap_angle_rad(b.yaw_rad - a.yaw_rad) * f,
+            v_mps: l(a.v_mps, b.v_mps),
+            delta_a_rad: l(a.delta_a_rad, b.delta_a_rad),
+        }
+    }
+
+    /// `K (x - x̄(t))` as `(Δa, Δδ)`, heading error wrapped; `None` if not finite.
+    pub fn correction(&self, x: &KinematicState, t_ns: u64) -> Option<(f64, f64)> {
+        let xb = self.x_bar_at(t_ns);
+        let e = [
+            x.x_m - xb.x_m,
+            x.y_m - xb.y_m,
+            plant::track::wrap_angle_rad(x.yaw_rad - xb.yaw_rad),
+            x.v_mps - xb.v_mps,
+            x.delta_a_rad - xb.delta_a_rad,
+        ];
+        let row = |r: usize| (0..5).map(|i| self.gain[r][i] * e[i]).sum::<f64>();
+        let (da, dd) = (row(0), row(1));
+        (da.is_finite() && dd.is_finite()).then_some((da, dd))
+    }
+
+    fn rebase(&mut self, shift_ns: i64) {
+        self.nominal_start_ns = self.nominal_start_ns.saturating_add_signed(shift_ns);
+        self.nominal_end_ns = self.nominal_end_ns.saturating_add_signed(shift_ns);
+    }
+}
+
 /// A buffer slot: a command valid over `[start_ns, end_ns)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Slot {
@@ -34,6 +88,8 @@ pub struct Slot {
     pub end_ns: u64,
     pub command: PlanCommand,
     pub source: CommandSource,
+    /// The ancillary feedback of a tube-MPC plan (Plan A); `None` for Plan B.
+    pub feedback: Option<SlotFeedback>,
 }
 
 /// The command the buffer holds for a time.
@@ -47,6 +103,8 @@ pub struct BufferedCommand {
     /// safe buffer).
     pub valid_from_ns: u64,
     pub source: CommandSource,
+    /// The slot's ancillary feedback (Plan A); `None` otherwise and after the safe buffer.
+    pub feedback: Option<SlotFeedback>,
 }
 
 /// What a [`PlanBuffer::write_plan`] did.
@@ -67,6 +125,15 @@ pub enum BufferError {
     ZeroSlot,
     #[error("plan has non-finite command in slot {0}")]
     NonFinite(usize),
+}
+
+fn feedback_is_finite(f: &SlotFeedback) -> bool {
+    let st = |x: &KinematicState| {
+        [x.x_m, x.y_m, x.yaw_rad, x.v_mps, x.delta_a_rad]
+            .iter()
+            .all(|v| v.is_finite())
+    };
+    st(&f.x_bar) && st(&f.x_bar_end) && f.gain.iter().flatten().all(|g| g.is_finite())
 }
 
 /// The plan buffer. See the module docs.
@@ -102,6 +169,21 @@ impl PlanBuffer {
         first_start_ns: u64,
         dt_ns: u64,
         commands: &[PlanCommand],
+        source: CommandSource,
+        now_ns: u64,
+    ) -> Result<WriteOutcome, BufferError> {
+        self.write_plan_with_feedback(first_start_ns, dt_ns, commands, &[], source, now_ns)
+    }
+
+    /// [`PlanBuffer::write_plan`] with the ancillary feedback of each slot (`feedback[k]` for
+    /// `commands[k]`; missing entries are `None`). Feedback with a non-finite gain or state is
+    /// dropped (the slot's nominal command stays).
+    pub fn write_plan_with_feedback(
+        &mut self,
+        first_start_ns: u64,
+        dt_ns: u64,
+        commands: &[PlanCommand],
+        feedback: &[Option<SlotFeedback>],
         source: CommandSource,
         now_ns: u64,
     ) -> Result<WriteOutcome, BufferError> {
@@ -149,6 +231,11 @@ impl PlanBuffer {
                 end_ns: end,
                 command: *c,
                 source,
+                feedback: feedback
+                    .get(k)
+                    .copied()
+                    .flatten()
+                    .filter(feedback_is_finite),
             });
             out.slots_written += 1;
         }
@@ -171,10 +258,21 @@ impl PlanBuffer {
                 speed_mps: s.command.speed_mps,
                 valid_from_ns: s.start_ns,
                 source: s.source,
+                feedback: s.feedback,
             }
         } else {
             self.minimum_risk_after(s)
         })
+    }
+
+    /// The ancillary feedback whose nominal interval contains `t_ns` (the newest plan's), if
+    /// any: the nominal state the plan predicted for `t_ns` and its gain.
+    pub fn feedback_at(&self, t_ns: u64) -> Option<SlotFeedback> {
+        self.slots
+            .iter()
+            .rev()
+            .filter_map(|s| s.feedback)
+            .find(|f| f.nominal_start_ns <= t_ns && t_ns < f.nominal_end_ns)
     }
 
     /// Start of the next change of command after `t_ns` (a slot boundary), if any is buffered.
@@ -234,6 +332,9 @@ impl PlanBuffer {
         for s in &mut self.slots {
             s.start_ns = s.start_ns.saturating_add_signed(shift_ns);
             s.end_ns = s.end_ns.saturating_add_signed(shift_ns);
+            if let Some(f) = &mut s.feedback {
+                f.rebase(shift_ns);
+            }
         }
     }
 
@@ -249,6 +350,7 @@ impl PlanBuffer {
             speed_mps: s.command.speed_mps,
             valid_from_ns: s.end_ns,
             source: CommandSource::MinimumRisk,
+            feedback: None,
         }
     }
 

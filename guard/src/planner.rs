@@ -31,7 +31,9 @@
 use ipc_schema::VehicleState;
 use plant::kinematic::{KinematicParams, KinematicState};
 
+use crate::clock::Clock;
 use crate::plan_buffer::PlanCommand;
+use crate::policy::{Policy, PolicyAnswer, PolicyFault};
 use crate::rollout::{Rollout, MAX_HORIZON};
 use crate::step_response_qp::{QpError, QpParams, QpPath, QpReport, QpStatus, StepResponseQp};
 use crate::watchdog::Fault;
@@ -78,6 +80,9 @@ pub struct PlanInput<'a> {
     pub x0: &'a KinematicState,
     /// `t0`: when the cycle took its state (plant timebase, ns).
     pub started_ns: u64,
+    /// Plant time of `x0` (`t0 + t̂_d` when shifted, else the state's stamp), ns: the time of
+    /// the nominal `x̄_0`.
+    pub x0_ns: u64,
     /// Start of the first slot (`t0 + t̂_c`), ns.
     pub first_slot_ns: u64,
     /// `t̂_c` and `t̂_d = t̂_c + t_a` of this cycle (0 without compensation), s.
@@ -90,15 +95,8 @@ pub struct PlanInput<'a> {
     pub rollout: Option<&'a Rollout>,
 }
 
-/// The nominal state and feedback gain of one slot: the pre-compensator applies
-/// `u = ū + K (x - x̄)` (paper, Eq. 2) with `x` the latest measured state, `x̄` the nominal state
-/// at the slot's start, `x = [p_x, p_y, θ, v, δ_a]`, `u = [a, δ]`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SlotFeedback {
-    pub x_bar: KinematicState,
-    /// `K`, 2×5, rows `[a, δ]`, columns `[p_x, p_y, θ, v, δ_a]`.
-    pub gain: [[f64; 5]; 2],
-}
+/// The nominal state and feedback gain of one slot (defined with the buffer that stores it).
+pub use crate::plan_buffer::SlotFeedback;
 
 /// A plan before the envelope: what a [`Planner`] produces.
 #[derive(Debug, Clone)]
@@ -324,5 +322,26 @@ impl Planner for Passthrough {
         };
         out.len = 1;
         Ok(())
+    }
+}
+
+/// The primary "policy" of a planner that asks none (Plan A): never queried by the core; a
+/// query (e.g. a health check) answers [`PolicyFault::Dead`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoPolicy;
+
+impl Policy for NoPolicy {
+    fn name(&self) -> &str {
+        "plan_a"
+    }
+
+    fn query(
+        &mut self,
+        _cycle_id: u64,
+        _state: &VehicleState,
+        _deadline_ns: u64,
+        _clock: &dyn Clock,
+    ) -> Result<PolicyAnswer, PolicyFault> {
+        Err(PolicyFault::Dead)
     }
 }

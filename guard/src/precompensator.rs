@@ -20,6 +20,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use ipc_schema::ActuatorCommand;
+use plant::kinematic::KinematicState;
 
 use crate::clock::Clock;
 use crate::envelope::{Envelope, EnvelopeCommand, EnvelopeLimits};
@@ -89,6 +90,8 @@ pub struct TickStats {
 #[derive(Debug)]
 pub struct SharedPlan {
     buffer: Mutex<PlanBuffer>,
+    /// The latest measured state and its stamp, for the ancillary feedback of Plan A's slots.
+    measured_state: Mutex<Option<(u64, KinematicState)>>,
     measured_speed_bits: AtomicU64,
     rate_window_ns: AtomicU64,
     /// The sum of every [`SharedPlan::rebase`] shift, read under the buffer lock.
@@ -100,6 +103,7 @@ impl SharedPlan {
     pub fn new(buffer: PlanBuffer) -> Arc<Self> {
         Arc::new(Self {
             buffer: Mutex::new(buffer),
+            measured_state: Mutex::new(None),
             measured_speed_bits: AtomicU64::new(0f64.to_bits()),
             rate_window_ns: AtomicU64::new(crate::clock::secs_to_ns(
                 crate::envelope::DEFAULT_RATE_WINDOW_S,
@@ -130,6 +134,22 @@ impl SharedPlan {
             self.measured_speed_bits
                 .store(v.abs().to_bits(), Ordering::Release);
         }
+    }
+
+    /// The latest measured state (the core sets it every cycle; a harness or the live loop may
+    /// set it more often). A slot with ancillary feedback (Plan A) is executed as
+    /// `u = ū + K (x - x̄)` with this `x` and the plan's `x̄` at its stamp. Non-finite states are
+    /// ignored.
+    pub fn set_measured_state(&self, s: &ipc_schema::VehicleState) {
+        if s.is_finite() {
+            *lock(&self.measured_state) =
+                Some((s.stamp_ns, crate::rollout::kinematic_from_state(s)));
+        }
+    }
+
+    /// The latest measured state and its stamp.
+    pub fn measured_state(&self) -> Option<(u64, KinematicState)> {
+        *lock(&self.measured_state)
     }
 
     /// The envelope's steering-rate window (the planning slot `dt`; the core sets it).
@@ -197,11 +217,25 @@ impl<S: CommandSink> Precompensator<S> {
     pub fn tick(&mut self, now_ns: u64) -> Option<ActuatorCommand> {
         let c = &self.shared.counters;
         c.ticks.fetch_add(1, Ordering::Relaxed);
-        let (buffered, rebased_ns) = {
+        let measured = self.shared.measured_state();
+        let (buffered, rebased_ns, feedback) = {
             let b = self.shared.buffer();
+            let buffered = b.command_at(now_ns);
+            // Plan A: the feedback of the plan whose nominal trajectory covers the measured
+            // state's stamp (a state older than two slots is not used).
+            let feedback = match (&buffered, measured) {
+                (Some(c), Some((stamp, x)))
+                    if c.feedback.is_some()
+                        && now_ns.saturating_sub(stamp) <= 2 * self.shared.rate_window_ns() =>
+                {
+                    b.feedback_at(stamp).and_then(|f| f.correction(&x, stamp))
+                }
+                _ => None,
+            };
             (
-                b.command_at(now_ns),
+                buffered,
                 self.shared.rebased_ns.load(Ordering::Acquire),
+                feedback,
             )
         };
         if rebased_ns != self.rebased_ns {
@@ -216,10 +250,11 @@ impl<S: CommandSink> Precompensator<S> {
             .speed_mps
             .abs()
             .max(self.shared.measured_speed_mps());
+        let (da, dd) = feedback.unwrap_or((0.0, 0.0));
         let v = self.envelope.apply(
             EnvelopeCommand {
-                steering_rad: buffered.steering_rad,
-                accel_mps2: buffered.accel_mps2,
+                steering_rad: buffered.steering_rad + dd,
+                accel_mps2: buffered.accel_mps2 + da,
             },
             buffered.valid_from_ns,
             speed,

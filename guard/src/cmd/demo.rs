@@ -634,6 +634,8 @@ fn mode_run(
         max_lateral_error_m: num(plant, "max_abs_lateral_error_m"),
         max_slip_angle_rad: num(plant, "max_abs_slip_angle_rad"),
         max_kinematic_lateral_accel_mps2: f64::NAN,
+        in_tube_rate: None,
+        in_tube_checks: None,
         steering_effort_radps: (effort.0 / effort.1.max(1) as f64).sqrt(),
         late_plans: Some(s.late_plans),
         cycles: s.cycles as u64,

@@ -11,6 +11,9 @@
 //! - [`polygon`]: convex polygons (hull, Minkowski sum, clipping, separating axes).
 //! - [`mvie`]: the maximum-volume inscribed ellipse of a 2D polygon as an SOCP (clarabel).
 //! - [`iris`]: IRIS free-space regions (Deits and Tedrake 2015) with inflated obstacles.
+//! - [`reference`]: the reference path (track centre line or a path CSV) with its speed
+//!   profile, and the obstacle input ([`reference::ObstacleSource`]).
+//! - [`planner`]: Plan A as a [`crate::planner::Planner`] of the guard core (`plan = "a"`).
 //!
 //! Design notes and the departures from the paper and from the authors' code are collected in
 //! `docs/plan_a.md`.
@@ -21,6 +24,8 @@ pub mod linear_model;
 pub mod lqr;
 pub mod mpc;
 pub mod mvie;
+pub mod planner;
 pub mod polygon;
+pub mod reference;
 pub mod tube;
 pub mod zonotope;

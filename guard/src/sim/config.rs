@@ -35,6 +35,8 @@ use serde::{Deserialize, Serialize};
 
 use super::guard_compute::{GuardCompute, GuardComputeModel};
 use crate::core::{ConfigError, GuardConfig, PlanMode};
+use crate::plan_a::planner::PlanA;
+use crate::plan_a::reference::{ReferencePath, StaticObstacles};
 
 /// One way of driving the scenario.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -362,7 +364,43 @@ impl SimSetup {
         ] {
             self.guard_config(m)?;
         }
+        if self.guard.plan == PlanMode::PlanA {
+            self.plan_a_reference()?;
+        }
         Ok(())
+    }
+
+    /// Plan A's reference path: `[guard.plan_a] reference_csv` (relative to the scenario's
+    /// directory) or else the track's centre line.
+    pub fn plan_a_reference(&self) -> Result<ReferencePath, SimError> {
+        let pa = &self.guard.plan_a;
+        let profile = pa.speed_profile(&self.guard);
+        match &pa.reference_csv {
+            Some(p) => {
+                let path = match &self.scenario.base_dir {
+                    Some(dir) if p.is_relative() => dir.join(p),
+                    _ => p.clone(),
+                };
+                ReferencePath::from_csv(&path, pa.reference_closed, profile)
+            }
+            None => ReferencePath::from_track(&self.track, profile),
+        }
+        .map_err(|e| field("guard.plan_a.reference_csv", e.to_string()))
+    }
+
+    /// The Plan-A planner of a guarded mode's configuration `cfg` (reference from
+    /// [`SimSetup::plan_a_reference`], the scenario's `[guard.plan_a] obstacles`).
+    pub fn plan_a_planner(&self, cfg: &GuardConfig) -> Result<PlanA, SimError> {
+        let obstacles = cfg
+            .plan_a
+            .obstacle_polygons()
+            .map_err(|e| field("guard.plan_a.obstacles", e.to_string()))?;
+        PlanA::new(
+            cfg,
+            self.plan_a_reference()?,
+            Box::new(StaticObstacles(obstacles)),
+        )
+        .map_err(|e| field("guard.plan_a", e.to_string()))
     }
 
     /// Sets `t̂_c` of the constant-bound mode, s.
@@ -396,7 +434,11 @@ impl SimSetup {
     /// The guard's configuration for a guarded mode (validated).
     pub fn guard_config(&self, mode: Mode) -> Result<GuardConfig, SimError> {
         let mut cfg = self.guard.clone();
-        cfg.plan = PlanMode::PlanB;
+        // Passthrough is the `unguarded` mode; `plan = "a"` is kept (Plan A for every guarded
+        // mode).
+        if cfg.plan == PlanMode::Passthrough {
+            cfg.plan = PlanMode::PlanB;
+        }
         cfg.delay = self
             .delay_spec(mode)
             .ok_or_else(|| field("modes", format!("mode {mode} runs without the guard")))?;

@@ -45,8 +45,11 @@ use policy_example::DrivingPolicy;
 use serde::Serialize;
 
 use crate::clock::{secs_to_ns, Clock, SimClock};
-use crate::core::{GuardCore, PendingPlan};
+use crate::core::{GuardCore, PendingPlan, PlanMode};
 use crate::mlp_policy::MlpPolicy;
+use crate::plan_a::tube::TubeTable;
+use crate::plan_buffer::SlotFeedback;
+use crate::planner::NoPolicy;
 use crate::policy::{Policy, PolicyAnswer, PolicyFault};
 use crate::precompensator::{Precompensator, SinkError};
 
@@ -56,6 +59,9 @@ use super::guard_compute::GuardCompute;
 
 /// Detection and statistics sampling period (the plant's 1 kHz).
 const SAMPLE_NS: u64 = 1_000_000;
+
+/// Plan A: how often the pre-compensator gets a measured state for its feedback (100 Hz).
+const FEEDBACK_STATE_NS: u64 = 10_000_000;
 
 /// The computation-time stream's seed, derived from the scenario seed so that it is not the
 /// sensor-noise stream (both are ChaCha8 seeded from a u64: equal seeds would correlate them).
@@ -138,6 +144,13 @@ pub struct ModeSummary {
     pub minimum_risk_ticks: Option<u64>,
     /// Plan-B QP solves by path (guarded modes): how often bounds were active.
     pub qp_paths: Option<QpPathCounts>,
+    /// Plan A: the share of nominal slots at whose start the true state `x` was inside the
+    /// tube `x̄ ⊕ Z` (Eq. 2; `Z` of the table node at `x̄`, LP membership), and how many slots
+    /// were checked.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub in_tube_rate: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub in_tube_checks: Option<u64>,
     pub mean_compute_s: f64,
     pub max_compute_s: f64,
     /// Mean `t̂_c` (guarded modes with a delay estimate).
@@ -231,6 +244,8 @@ enum Driver {
         core: Box<GuardCore>,
         pre: Box<SimPrecompensator>,
         clock: SimClock,
+        /// Plan A's tube table (the in-tube check), when `plan = "a"`.
+        tube: Option<Box<TubeTable>>,
     },
 }
 
@@ -365,12 +380,20 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
             inner: MlpPolicy::new("policy_example", (*policy).clone()),
             fault: policy_fault.clone(),
         });
-        let core = GuardCore::new(cfg, primary, None)?;
+        let (core, tube) = if cfg.plan == PlanMode::PlanA {
+            let planner = setup.plan_a_planner(&cfg)?;
+            let tube = Box::new(planner.table().clone());
+            let core = GuardCore::with_planner(cfg, Box::new(planner), Box::new(NoPolicy), None)?;
+            (core, Some(tube))
+        } else {
+            (GuardCore::new(cfg, primary, None)?, None)
+        };
         let pre = core.precompensator(no_sink as fn(&ActuatorCommand) -> Result<(), SinkError>);
         Driver::Guard {
             core: Box::new(core),
             pre: Box::new(pre),
             clock: SimClock::new(0),
+            tube,
         }
     } else {
         Driver::Direct {
@@ -416,6 +439,8 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     let mut speed_at_fault = None;
     let mut lat_at_fault = None;
     let (mut reaction_ns, mut recovered_ns) = (None::<u64>, None::<u64>);
+    // Plan A: the in-tube check (slots checked, inside) and the last slot checked.
+    let (mut tube_checks, mut tube_inside, mut tube_last) = (0u64, 0u64, None::<u64>);
     let end;
 
     loop {
@@ -568,6 +593,29 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         // 4. A sample.
         if now_ns >= next_sample_ns {
             next_sample_ns = now_ns + SAMPLE_NS;
+            if let Driver::Guard {
+                core,
+                tube: Some(tube),
+                ..
+            } = &driver
+            {
+                let t = now_ns.saturating_sub(epoch_ns);
+                // The pre-compensator's state for u = ū + K (x - x̄): a measurement (with the
+                // scenario's noise) every FEEDBACK_STATE_NS.
+                if now_ns.is_multiple_of(FEEDBACK_STATE_NS) {
+                    let mut st = vehicle_state(&plant.measure(), seq - epoch_seq);
+                    st.stamp_ns = st.stamp_ns.saturating_sub(epoch_ns);
+                    core.shared_plan().set_measured_state(&st);
+                }
+                let f = core.shared_plan().buffer().feedback_at(t);
+                if let Some(f) = f.filter(|f| tube_last != Some(f.nominal_start_ns)) {
+                    tube_last = Some(f.nominal_start_ns);
+                    if let Some(inside) = in_tube(tube, &f, &plant.state(), t) {
+                        tube_checks += 1;
+                        tube_inside += u64::from(inside);
+                    }
+                }
+            }
             let truth = plant.state();
             let before = events.len();
             let p = detector.observe(track, &truth, &mut events);
@@ -717,6 +765,9 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         max_lateral_error_m: stats.max_lat,
         max_slip_angle_rad: stats.max_slip,
         max_kinematic_lateral_accel_mps2: stats.max_kin_lat,
+        in_tube_rate: (tube_checks > 0).then(|| tube_inside as f64 / tube_checks as f64),
+        in_tube_checks: matches!(driver, Driver::Guard { tube: Some(_), .. })
+            .then_some(tube_checks),
         steering_effort_radps: (stats.sum_sq_steer_rate / stats.steer_rate_samples.max(1) as f64)
             .sqrt(),
         late_plans,
@@ -757,6 +808,21 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         events,
         csv: csv.map(CsvWriter::into_inner),
     })
+}
+
+/// Whether the true state is inside `x̄(t) ⊕ Z` (`Z` of the table node nearest `x̄`, rotated to
+/// its heading; LP membership with a 1e-9 tolerance); `None` if the LP failed.
+fn in_tube(tube: &TubeTable, f: &SlotFeedback, truth: &PlantState, t_ns: u64) -> Option<bool> {
+    let xb = f.x_bar_at(t_ns);
+    let z = tube.tube_at(xb.yaw_rad, xb.v_mps, xb.delta_a_rad).ok()?;
+    let e = nalgebra::DVector::from_vec(vec![
+        truth.x_m - xb.x_m,
+        truth.y_m - xb.y_m,
+        plant::track::wrap_angle_rad(truth.yaw_rad - xb.yaw_rad),
+        truth.speed_mps - xb.v_mps,
+        truth.steering_actual_rad - xb.delta_a_rad,
+    ]);
+    z.contains(&e, 1e-9).ok().map(|(inside, _)| inside)
 }
 
 fn observe_stats(stats: &mut Stats, s: &PlantState, lateral_error_m: f64, curvature_per_rad: f64) {

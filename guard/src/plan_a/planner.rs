@@ -42,6 +42,9 @@ use crate::planner::{NominalPlan, PlanInput, Planner, PolicyUse, SlotFeedback, S
 use crate::ranges::{Param, Range};
 use crate::watchdog::Fault;
 
+/// A state and an input trajectory (the linearisation guess of the LTV model).
+type Trajectory = (Vec<DVector<f64>>, Vec<DVector<f64>>);
+
 /// The `[plan_a]` table of the guard's configuration (used when `plan = "a"`). Every field has
 /// a default.
 ///
@@ -365,7 +368,7 @@ impl PlanA {
 
     /// The previous solution moved to a plan starting `steps` slots later (the last state and
     /// input held), as the linearisation trajectory.
-    fn guess(&self, first_slot_ns: u64) -> Option<(Vec<DVector<f64>>, Vec<DVector<f64>>)> {
+    fn guess(&self, first_slot_ns: u64) -> Option<Trajectory> {
         let (t_prev, sol) = self.previous.as_ref()?;
         let n = self.mpc.horizon;
         let dt = self.dt_ns.max(1) as f64;

@@ -419,13 +419,7 @@ impl StepResponseQp {
         first_hi_rad: f64,
     ) -> Result<QpReport, QpError> {
         let n = self.params.horizon;
-        if u_ref.len() != n {
-            return Err(QpError::ReferenceLength {
-                got: u_ref.len(),
-                want: n,
-            });
-        }
-        let (lo, hi) = self.first_range(first_lo_rad, first_hi_rad);
+        let (lo, hi) = self.checked_first_range(u_ref, first_lo_rad, first_hi_rad)?;
         if !(u_start_rad.is_finite() && u_ref.iter().all(|v| v.is_finite())) {
             self.fallback_in_range(u_ref, lo, hi);
             return Ok(self.report(
@@ -608,13 +602,7 @@ impl StepResponseQp {
         first_hi_rad: f64,
     ) -> Result<DenseQp, QpError> {
         let n = self.params.horizon;
-        if u_ref.len() != n {
-            return Err(QpError::ReferenceLength {
-                got: u_ref.len(),
-                want: n,
-            });
-        }
-        let (lo, hi) = self.first_range(first_lo_rad, first_hi_rad);
+        let (lo, hi) = self.checked_first_range(u_ref, first_lo_rad, first_hi_rad)?;
         let mut hessian = vec![0.0; n * n];
         fill_hessian(&self.params, &self.g_mat, &mut hessian);
         let (mut resid, mut linear) = (vec![0.0; n], vec![0.0; n]);
@@ -676,6 +664,24 @@ impl StepResponseQp {
             prev = v;
         }
         self.u_raw.copy_from_slice(&self.u);
+    }
+
+    /// The argument checks shared by the solve and [`StepResponseQp::dense_problem`]: the
+    /// reference covers the horizon, and the first slot's range is made feasible.
+    fn checked_first_range(
+        &self,
+        u_ref: &[f64],
+        first_lo_rad: f64,
+        first_hi_rad: f64,
+    ) -> Result<(f64, f64), QpError> {
+        let want = self.params.horizon;
+        if u_ref.len() != want {
+            return Err(QpError::ReferenceLength {
+                got: u_ref.len(),
+                want,
+            });
+        }
+        Ok(self.first_range(first_lo_rad, first_hi_rad))
     }
 
     /// `[lo, hi]` intersected with the steering bounds; never empty, always finite.

@@ -6,10 +6,6 @@
 //! the core runs Plan-B cycles with the `policy_example` MLP on a simulated clock, with the
 //! pre-compensator ticking in between. Deterministic: simulated time, no randomness.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicI64, Ordering};
-
 use guard::clock::SimClock;
 use guard::core::{GuardConfig, GuardCore};
 use guard::mlp_policy::MlpPolicy;
@@ -18,34 +14,9 @@ use ipc_schema::{ActuatorCommand, VehicleState};
 use plant::track::Track;
 use policy_example::{DrivingPolicy, PolicyConfig};
 
-struct Counting;
-thread_local! {
-    // Per thread, so the test harness's own threads (its "running for over 60 seconds" notice on
-    // a loaded machine, its output) do not count: only the thread under test does.
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn allocs() -> u64 {
-    ALLOCS.with(|c| c.get())
-}
-static LIVE_BYTES: AtomicI64 = AtomicI64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        LIVE_BYTES.fetch_add(l.size() as i64, Ordering::Relaxed);
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        LIVE_BYTES.fetch_sub(l.size() as i64, Ordering::Relaxed);
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        LIVE_BYTES.fetch_add(new as i64 - l.size() as i64, Ordering::Relaxed);
-        unsafe { System.realloc(p, l, new) }
-    }
-}
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::{allocations, live_bytes, Counting};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -103,12 +74,12 @@ fn cycles_do_not_grow_memory_and_allocate_only_inside_the_solver() {
     for i in 0..2_000 {
         cycle(i);
     }
-    let (a0, b0) = (allocs(), LIVE_BYTES.load(Ordering::Relaxed));
+    let (a0, b0) = (allocations(), live_bytes());
     let n = 20_000u64;
     for i in 2_000..2_000 + n {
         cycle(i);
     }
-    let (a1, b1) = (allocs(), LIVE_BYTES.load(Ordering::Relaxed));
+    let (a1, b1) = (allocations(), live_bytes());
     // clarabel's solve allocates once per call (its timers) and frees it again: at most one
     // allocation per cycle, and no net growth at all.
     let per_cycle = (a1 - a0) as f64 / n as f64;

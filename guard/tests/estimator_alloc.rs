@@ -3,35 +3,11 @@
 //! evaluation-family traces of every load class (the conformal mixture's tail windows rebuild
 //! after load drops: that path is exercised too).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use guard::estimators::from_spec;
 
-struct Counting;
-thread_local! {
-    // Per thread, so the test harness's own threads (its "running for over 60 seconds" notice on
-    // a loaded machine, its output) do not count: only the thread under test does.
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn allocs() -> u64 {
-    ALLOCS.with(|c| c.get())
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(p, l, new) }
-    }
-}
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::{allocations, Counting};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -55,7 +31,7 @@ fn no_estimator_allocates_per_update() {
         "p2:0.99",
     ] {
         let mut e = from_spec(spec).unwrap();
-        let before = allocs();
+        let before = allocations();
         let mut n = 0;
         for t in &traces {
             for &x in t.iter().cycle().take(10_000) {
@@ -64,7 +40,7 @@ fn no_estimator_allocates_per_update() {
                 n += 1;
             }
         }
-        let allocs = allocs() - before;
+        let allocs = allocations() - before;
         assert_eq!(allocs, 0, "{spec}: {allocs} allocations in {n} updates");
     }
 }

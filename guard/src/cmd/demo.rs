@@ -1,19 +1,24 @@
-//! `guard demo`: the live closed-track run, as real processes over iceoryx2.
+//! `guard demo`: the live closed-track run, as real processes over iceoryx2, the policy alone
+//! and then behind the guard.
 //!
 //! It starts `plant`, `policy_example serve` and `guard run` from the directory this binary is
-//! in (so `cargo build --release` of the workspace is all it needs), in a fresh domain, for a
-//! bounded time (default 20 s of driving, then a controlled stop), shows progress from the
+//! in (so `cargo build --release` of the workspace is all it needs), in a fresh domain per run,
+//! for a bounded time (default 20 s of driving, then a controlled stop), shows progress from the
 //! guard's telemetry and the plant's state, and prints the result: the plant's account (laps,
 //! off-track and loss-of-control events, lateral error) and the guard's (fallbacks, `t_c` and
-//! its bound, late plans, pre-compensator ticks). `--compare` runs the unguarded baseline
-//! (the policy's own command forwarded uncompensated, through the same processes) afterwards.
+//! its bound, late plans, pre-compensator ticks). Two runs, the same plant, policy and delays:
+//! first the unguarded baseline (the policy's own command forwarded uncompensated, through the
+//! same processes), then the guarded one; `--guarded-only` skips the baseline. Both paths are
+//! drawn in one plot.
 //!
-//! The scenario is the paper's closed track (`guard/scenarios/closed_track.toml`, bundled): the
-//! race car on Modena at up to 75 m/s, `t_a` = 20 ms, steering lag 30 1/s. The guard's limits
-//! come from the vehicle and the scenario's `[guard]` table exactly as in `guard sim`. The
-//! scenario's computation time (uniform 20-40 ms per cycle) is emulated by the policy process:
-//! it adds the per-cycle time, spread over the cycle's answers, to each answer
-//! (`--compute-s real` leaves the machine's own).
+//! The scenario is the paper's closed track started 650 m into the lap
+//! (`guard/scenarios/demo.toml`, bundled), so the policy alone meets the corner where it loses
+//! control within the 20 s (from the start of the lap it comes 40 s in): the race car on Modena
+//! at up to 75 m/s, `t_a` = 20 ms, steering lag 30 1/s. The guard's limits come from the
+//! vehicle and the scenario's `[guard]` table exactly as in `guard sim`. The scenario's
+//! computation time (uniform 20-40 ms per cycle) is emulated by the policy process: it adds the
+//! per-cycle time, spread over the cycle's answers, to each answer (`--compute-s real` leaves
+//! the machine's own).
 //!
 //! Everything lands in `--out` (default `<target dir>/demo`): per run the plant's CSV and JSON
 //! summary, the guard's flight record (and its CSV), the processes' logs, and the plots
@@ -40,20 +45,22 @@ use plant::compute_delay::DelayModel;
 use plant::scenario::Scenario;
 use plant::track::Track;
 
-/// The bundled scenario (also in the repository as guard/scenarios/closed_track.toml).
-const CLOSED_TRACK: &str = include_str!("../../scenarios/closed_track.toml");
+/// The bundled scenario (also in the repository as guard/scenarios/demo.toml; on the simulated
+/// clock guard/tests/demo_scenario.rs checks that it shows the failure within the default
+/// driving time).
+const DEMO_SCENARIO: &str = include_str!("../../scenarios/demo.toml");
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Seconds of driving per run (then a controlled stop of a few seconds).
     #[arg(long, value_name = "S", default_value_t = 20.0)]
     pub duration_s: f64,
-    /// Afterwards, run the unguarded baseline (the policy's own command, no compensation)
-    /// for as long, through the same processes.
+    /// Skip the unguarded baseline (the policy's own command, no compensation, run first for
+    /// as long through the same processes): only the guarded run.
     #[arg(long)]
-    pub compare: bool,
+    pub guarded_only: bool,
     /// A scenario file (plant format, with optional [policy] and [guard] tables). Default: the
-    /// bundled closed track (guard/scenarios/closed_track.toml).
+    /// bundled closed track from 650 m in (guard/scenarios/demo.toml).
     #[arg(long, value_name = "FILE")]
     pub scenario: Option<PathBuf>,
     /// Computation time per guard cycle to emulate, "MIN:MAX" seconds (uniform), "scenario"
@@ -677,6 +684,42 @@ fn mode_run(
     })
 }
 
+/// The runs, in order: the policy alone first (unless skipped), so the failure is seen before
+/// the guard's answer to it.
+fn demo_legs(guarded_only: bool) -> Vec<Leg> {
+    let unguarded = Leg {
+        name: "unguarded",
+        mode: Mode::Unguarded,
+        plan: PlanMode::Passthrough,
+        delay: "none",
+    };
+    let guarded = Leg {
+        name: "guarded",
+        mode: Mode::Influence,
+        plan: PlanMode::PlanB,
+        delay: "influence",
+    };
+    if guarded_only {
+        vec![guarded]
+    } else {
+        vec![unguarded, guarded]
+    }
+}
+
+/// The plant's first off-track or loss-of-control event: `(kind, plant time s, s_m)`.
+fn first_failure(plant: &serde_json::Value) -> Option<(String, f64, f64)> {
+    plant["events"].as_array()?.iter().find_map(|e| {
+        let kind = e["kind"].as_str()?;
+        matches!(kind, "off_track" | "loss_of_control").then(|| {
+            (
+                kind.replace('_', " "),
+                e["time_ns"].as_u64().unwrap_or(0) as f64 * 1e-9,
+                num(e, "s_m"),
+            )
+        })
+    })
+}
+
 fn print_result(results: &[LegResult], plots: &[PathBuf], out: &Path) {
     println!();
     println!("live closed-track run (real processes over iceoryx2; plant time):");
@@ -714,10 +757,22 @@ fn print_result(results: &[LegResult], plots: &[PathBuf], out: &Path) {
     for r in results {
         let g = &r.guard;
         let pre = &g["precompensator"];
-        let verdict = if r.run.summary.success {
-            "kept control: no off-track, no loss of control"
-        } else {
-            "LOST: left the track or lost control"
+        let verdict = match first_failure(&r.plant) {
+            Some((kind, t_s, s_m)) => format!(
+                "LOST: {kind} at plant time {t_s:.1} s, {s_m:.0} m along the track, after {:.0} m of driving",
+                r.run.summary.distance_m.min(
+                    r.run
+                        .trace
+                        .iter()
+                        .find(|p| p.time_s >= t_s)
+                        .map_or(f64::INFINITY, |p| p.distance_m)
+                )
+            ),
+            None if r.run.summary.success => format!(
+                "kept control: no off-track, no loss of control over {:.0} m",
+                r.run.summary.distance_m
+            ),
+            None => "LOST: left the track or lost control".to_owned(),
         };
         println!();
         println!("{}: {verdict}", r.leg);
@@ -772,8 +827,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let scenario_path = match &args.scenario {
         Some(p) => p.clone(),
         None => {
-            let p = out.join("closed_track.toml");
-            std::fs::write(&p, CLOSED_TRACK).with_context(|| format!("writing {}", p.display()))?;
+            let p = out.join("demo.toml");
+            std::fs::write(&p, DEMO_SCENARIO)
+                .with_context(|| format!("writing {}", p.display()))?;
             p
         }
     };
@@ -811,20 +867,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
         out.display()
     );
-    let mut legs = vec![Leg {
-        name: "guarded",
-        mode: Mode::Influence,
-        plan: PlanMode::PlanB,
-        delay: "influence",
-    }];
-    if args.compare {
-        legs.push(Leg {
-            name: "unguarded",
-            mode: Mode::Unguarded,
-            plan: PlanMode::Passthrough,
-            delay: "none",
-        });
-    }
+    let legs = demo_legs(args.guarded_only);
     // Every run's configuration is checked before the first one starts.
     for leg in &legs {
         run_config(&setup, leg, &Domain::unique("demo"), &out)
@@ -840,4 +883,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     print_result(&results, &plots, &out);
     std::io::stdout().flush().ok();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_baseline_runs_first_unless_skipped() {
+        let names = |v: Vec<Leg>| v.iter().map(|l| l.name).collect::<Vec<_>>();
+        assert_eq!(names(demo_legs(false)), ["unguarded", "guarded"]);
+        assert_eq!(names(demo_legs(true)), ["guarded"]);
+    }
+
+    #[test]
+    fn the_first_failure_is_the_first_off_track_or_loss_of_control_event() {
+        let plant = serde_json::json!({"events": [
+            {"time_ns": 1_000_000_000u64, "kind": "lap_completed", "lap": 1, "lap_time_s": 1.0},
+            {"time_ns": 12_500_000_000u64, "kind": "loss_of_control", "s_m": 905.0,
+             "slip_angle_rad": 0.3, "heading_error_rad": 0.2},
+            {"time_ns": 13_000_000_000u64, "kind": "off_track", "s_m": 920.0, "lateral_error_m": 6.0},
+        ]});
+        let (kind, t_s, s_m) = first_failure(&plant).unwrap();
+        assert_eq!(kind, "loss of control");
+        assert!((t_s - 12.5).abs() < 1e-12 && s_m == 905.0);
+        assert!(first_failure(&serde_json::json!({"events": []})).is_none());
+        assert!(first_failure(&serde_json::json!({})).is_none());
+    }
 }

@@ -306,6 +306,10 @@ pub struct Scenario {
     pub policy: Option<toml::Table>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub guard: Option<toml::Table>,
+    /// What else is in the world (obstacles, a scripted lead vehicle; the guard crate's
+    /// `guard::world::WorldSpec`, parsed strictly there). The live plant ignores it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub world: Option<toml::Table>,
     /// Directory relative paths resolve against (the scenario file's directory).
     #[serde(skip)]
     pub base_dir: Option<PathBuf>,

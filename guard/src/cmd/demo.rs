@@ -674,6 +674,7 @@ fn mode_run(
         lateral_accel_at_fault_mps2: None,
         reaction_s: None,
         recovered_s: None,
+        world: None,
     };
     Ok(ModeRun {
         summary,
@@ -681,6 +682,8 @@ fn mode_run(
         cycles,
         events: Vec::new(),
         csv: None,
+        clearance: Vec::new(),
+        regions: Vec::new(),
     })
 }
 

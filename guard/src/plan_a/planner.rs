@@ -32,7 +32,7 @@ use super::iris::{grow_region, inflate, IrisOptions};
 use super::linear_model::{state_of, NX};
 use super::mpc::{solve, Linearisation, MpcParams, MpcSolution, Tightening};
 use super::polygon::{ConvexPolygon, HalfPlane};
-use super::reference::{ObstacleSource, ReferencePath, SpeedProfile};
+use super::reference::{ObstacleSource, ReferencePath, ReferenceProvider, SpeedProfile};
 use super::tube::{TubeParams, TubeTable};
 use super::zonotope::Zonotope;
 use crate::clock::secs_to_ns;
@@ -250,6 +250,8 @@ pub struct PlanA {
     table: TubeTable,
     reference: ReferencePath,
     obstacles: Box<dyn ObstacleSource>,
+    /// A reference replanned every cycle instead of `reference` (none: the fixed path).
+    provider: Option<Box<dyn ReferenceProvider>>,
     car: ConvexPolygon,
     region_half_size_m: f64,
     linearisation: Linearisation,
@@ -260,8 +262,60 @@ pub struct PlanA {
     /// Arc length of the last projection (the next one searches near it).
     last_s_m: Option<f64>,
     scratch: Vec<ConvexPolygon>,
+    region_log: Option<RegionLog>,
     /// Solves, failures, IRIS regions (diagnostics).
     pub stats: PlanAStats,
+}
+
+/// One kept IRIS region: the cycle's first slot time, the seed (the shifted position) and
+/// the region clipped to its bounding box, with the tube's tightening applied.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeptRegion {
+    pub t_ns: u64,
+    pub seed: Vector2<f64>,
+    pub region: ConvexPolygon,
+}
+
+/// The IRIS regions of the first cycles at or after chosen times (for plots: the paper's
+/// Fig. 5), shared between the planner and whoever draws them.
+#[derive(Debug, Clone, Default)]
+pub struct RegionLog {
+    inner: std::sync::Arc<std::sync::Mutex<(Vec<u64>, Vec<KeptRegion>)>>,
+}
+
+impl RegionLog {
+    /// Keeps one region at the first cycle at or after each of `at_ns`.
+    pub fn new(mut at_ns: Vec<u64>) -> Self {
+        at_ns.sort_unstable();
+        at_ns.dedup();
+        at_ns.reverse();
+        Self {
+            inner: std::sync::Arc::new(std::sync::Mutex::new((at_ns, Vec::new()))),
+        }
+    }
+
+    /// Whether a region for a cycle at `t_ns` is wanted (then [`RegionLog::keep`] it).
+    fn wants(&self, t_ns: u64) -> bool {
+        let g = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        g.0.last().is_some_and(|&t| t_ns >= t)
+    }
+
+    fn keep(&self, r: KeptRegion) {
+        let mut g = self.inner.lock().unwrap_or_else(|e| e.into_inner());
+        while g.0.last().is_some_and(|&t| r.t_ns >= t) {
+            g.0.pop();
+        }
+        g.1.push(r);
+    }
+
+    /// The regions kept so far.
+    pub fn regions(&self) -> Vec<KeptRegion> {
+        self.inner
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .1
+            .clone()
+    }
 }
 
 /// Counters of the Plan-A planner.
@@ -343,6 +397,7 @@ impl PlanA {
             table,
             reference,
             obstacles,
+            provider: None,
             car,
             region_half_size_m: c.region_half_size_m,
             linearisation: match c.linearisation {
@@ -354,8 +409,20 @@ impl PlanA {
             previous: None,
             last_s_m: None,
             scratch: Vec::new(),
+            region_log: None,
             stats: PlanAStats::default(),
         })
+    }
+
+    /// Takes the reference states from `provider` every cycle instead of the fixed path.
+    pub fn with_reference_provider(mut self, provider: Box<dyn ReferenceProvider>) -> Self {
+        self.provider = Some(provider);
+        self
+    }
+
+    /// Keeps the IRIS regions `log` asks for.
+    pub fn set_region_log(&mut self, log: RegionLog) {
+        self.region_log = Some(log);
     }
 
     pub fn reference(&self) -> &ReferencePath {
@@ -387,6 +454,28 @@ impl PlanA {
     }
 }
 
+/// A linearisation trajectory from `x0` towards the reference: the acceleration that reaches the
+/// next reference speed (within `accel_range`), the reference's steady-turn steering.
+fn cold_guess(
+    kin: &KinematicParams,
+    x0: &DVector<f64>,
+    reference: &[DVector<f64>],
+    dt_s: f64,
+    accel_range: (f64, f64),
+) -> Trajectory {
+    let (lo, hi) = (accel_range.0.min(accel_range.1), accel_range.0.max(accel_range.1));
+    let mut xs = vec![x0.clone()];
+    let mut us = Vec::with_capacity(reference.len().saturating_sub(1));
+    for r in reference.iter().skip(1) {
+        let x = xs.last().expect("x0").clone();
+        let a = ((r[3] - x[3]) / dt_s).clamp(lo, hi);
+        let u = DVector::from_vec(vec![a, r[4]]);
+        xs.push(super::linear_model::step(kin, &x, &u, dt_s));
+        us.push(u);
+    }
+    (xs, us)
+}
+
 fn plan_failed(why: &'static str) -> Fault {
     Fault::PlanFailed { planner: "a", why }
 }
@@ -407,24 +496,30 @@ impl Planner for PlanA {
     fn plan(&mut self, input: &PlanInput<'_>, out: &mut NominalPlan) -> Result<(), Fault> {
         let n = self.mpc.horizon;
         let x0s = *input.x0;
-        let x0 = super::linear_model::state_vector(&x0s);
+        let mut x0 = super::linear_model::state_vector(&x0s);
         if x0.iter().any(|v| !v.is_finite()) {
             return Err(plan_failed("start state not finite"));
         }
+        // Eq. (1d) clamps the speed at 0: a negative measured speed is noise at standstill, and
+        // linearised there the acceleration would have no effect (a zero Jacobian column).
+        x0[3] = x0[3].max(0.0);
         // 1. Reference.
-        let s0 = self
-            .reference
-            .project(x0s.x_m, x0s.y_m, self.last_s_m, 30.0);
-        self.last_s_m = Some(s0);
         let kin = self.kin;
-        let reference = self.reference.reference_states(
-            s0,
-            n,
-            self.mpc.dt_s,
-            x0s.yaw_rad,
-            |k| (k * kin.wheelbase_m / kin.c_r).atan(),
-            1.0,
-        );
+        let steering = move |k: f64| (k * kin.wheelbase_m / kin.c_r).atan();
+        let reference = match &mut self.provider {
+            Some(p) => p.reference_states(input.first_slot_ns, &x0s, n, self.mpc.dt_s, &steering),
+            None => {
+                let s0 = self
+                    .reference
+                    .project(x0s.x_m, x0s.y_m, self.last_s_m, 30.0);
+                self.last_s_m = Some(s0);
+                self.reference
+                    .reference_states(s0, n, self.mpc.dt_s, x0s.yaw_rad, steering, 1.0)
+            }
+        };
+        if reference.len() != n + 1 || reference.iter().any(|r| r.iter().any(|v| !v.is_finite())) {
+            return Err(plan_failed("reference not finite or of the wrong length"));
+        }
         // 2. Tube at the start state: inputs and speed tightened by support values.
         let (yaw, v, d) = (x0s.yaw_rad, x0s.v_mps, x0s.delta_a_rad);
         let (u_up, u_down) = self.table.cell_input_support(v, d);
@@ -457,7 +552,22 @@ impl Planner for PlanA {
                         &DVector::from_vec(vec![p.a.x, p.a.y, 0.0, 0.0, 0.0]),
                     )
                 })
-                .collect();
+                .collect::<Vec<f64>>();
+            if let Some(log) = self.region_log.as_ref().filter(|l| l.wants(input.first_slot_ns)) {
+                let tightened: Vec<HalfPlane> = region
+                    .planes
+                    .iter()
+                    .zip(&tight)
+                    .map(|(p, t)| HalfPlane { a: p.a, b: p.b - t })
+                    .collect();
+                if let Some(poly) = ConvexPolygon::from_halfplanes(&bounds, &tightened) {
+                    log.keep(KeptRegion {
+                        t_ns: input.first_slot_ns,
+                        seed,
+                        region: poly,
+                    });
+                }
+            }
             (region.planes, tight)
         };
         let tightening = Tightening {
@@ -472,6 +582,19 @@ impl Planner for PlanA {
         if guess.is_some() {
             self.stats.warm_starts += 1;
         }
+        // Without a previous solution (the first cycle, after a failure), linearise along a
+        // cold start towards the reference instead of holding x̃_0: at standstill, held, the
+        // speed clamp of Eq. (1d) leaves the acceleration a one-sided effect and the tightened
+        // speed bound v ≥ h_Z(-e_v) can be out of reach.
+        let guess = guess.or_else(|| {
+            Some(cold_guess(
+                &self.kin,
+                &x0,
+                &reference,
+                self.mpc.dt_s,
+                (u_down[0] + self.mpc.u_min[0], self.mpc.u_max[0] - u_up[0]),
+            ))
+        });
         self.stats.solves += 1;
         let sol = solve(
             &self.mpc,

@@ -377,6 +377,22 @@ impl ReferencePath {
     }
 }
 
+/// Where Plan A's reference states come from when they are not a fixed path: a planner
+/// replanned every cycle (Experiment B's Frenet planner, `guard::planning::frenet_reference`).
+pub trait ReferenceProvider: Send {
+    /// The reference states `r_0..r_N` (`[p_x, p_y, θ, v, δ_a]`, `horizon + 1` of them, `dt_s`
+    /// apart) for a plan whose first slot starts at plant time `t_ns` from the shifted state
+    /// `x0`; `steering_of_curvature` is the model's steady-turn steering.
+    fn reference_states(
+        &mut self,
+        t_ns: u64,
+        x0: &plant::kinematic::KinematicState,
+        horizon: usize,
+        dt_s: f64,
+        steering_of_curvature: &dyn Fn(f64) -> f64,
+    ) -> Vec<DVector<f64>>;
+}
+
 /// Where Plan A's obstacles come from (module docs).
 pub trait ObstacleSource: Send {
     /// The obstacles (convex, world frame) at plant time `t_ns`, written into `out` (cleared

@@ -79,7 +79,8 @@ impl Poly {
 }
 
 /// The planner's settings; defaults are the authors' Experiment B values.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct FrenetConfig {
     pub lateral_offsets_m: Vec<f64>,
     pub durations_s: Vec<f64>,

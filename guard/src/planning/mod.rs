@@ -4,9 +4,11 @@
 //! - [`dubins`]: shortest bounded-curvature forward paths (analytic expansion, heuristic).
 //! - [`hybrid_astar`]: Dolgov et al. (2008) hybrid A*.
 //! - [`frenet`]: Werling et al. (2010) Frenet-frame candidates, replanned each cycle.
+//! - [`frenet_reference`]: the Frenet planner as Plan A's reference in the guard pipeline.
 
 pub mod dubins;
 pub mod frenet;
+pub mod frenet_reference;
 pub mod hybrid_astar;
 
 use crate::world::geometry::Pose2;

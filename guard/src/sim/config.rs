@@ -35,8 +35,13 @@ use serde::{Deserialize, Serialize};
 
 use super::guard_compute::{GuardCompute, GuardComputeModel};
 use crate::core::{ConfigError, GuardConfig, PlanMode};
-use crate::plan_a::planner::PlanA;
+use crate::plan_a::planner::{PlanA, RegionLog};
 use crate::plan_a::reference::{ReferencePath, StaticObstacles};
+use crate::planning::frenet_reference::{
+    FrenetReference, FrenetReferenceSpec, FrenetStats, LeadFeed,
+};
+use crate::world::WorldSpec;
+use std::sync::Arc;
 
 /// One way of driving the scenario.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -60,6 +65,9 @@ pub enum Mode {
     /// start when committed): how much of the result is the lag compensation alone. Not run
     /// by default.
     NoShift,
+    /// The guard with a constant bound equal to the horizon length `N dt` (the other baseline
+    /// the paper names for Experiment A, Su 2013). Not run by default.
+    Horizon,
 }
 
 impl Mode {
@@ -72,13 +80,14 @@ impl Mode {
         Mode::Calibrated,
     ];
 
-    pub const ALL: [Mode; 6] = [
+    pub const ALL: [Mode; 7] = [
         Mode::Ideal,
         Mode::Unguarded,
         Mode::Constant,
         Mode::Influence,
         Mode::Calibrated,
         Mode::NoShift,
+        Mode::Horizon,
     ];
 
     pub fn name(self) -> &'static str {
@@ -89,6 +98,7 @@ impl Mode {
             Mode::Influence => "influence",
             Mode::Calibrated => "calibrated",
             Mode::NoShift => "no_shift",
+            Mode::Horizon => "horizon",
         }
     }
 
@@ -97,7 +107,8 @@ impl Mode {
         !matches!(self, Mode::Ideal | Mode::Unguarded)
     }
 
-    /// Parses `ideal`, `unguarded`, `constant`, `influence`, `calibrated`, `no_shift`.
+    /// Parses `ideal`, `unguarded`, `constant`, `influence`, `calibrated`, `no_shift`,
+    /// `horizon`.
     pub fn parse(s: &str) -> Result<Mode, SimError> {
         let s = s.trim();
         Mode::ALL
@@ -171,6 +182,14 @@ pub struct SimSettings {
     pub guard_compute: GuardCompute,
     /// The per-stage costs of `guard_compute = "model"`.
     pub guard_compute_model: GuardComputeModel,
+    /// Plan A's reference from the Frenet planner replanned every cycle, seeing the world's
+    /// lead vehicle as measured at each cycle's start (`guard::planning::frenet_reference`;
+    /// Experiment B). Default: the fixed reference path.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frenet: Option<FrenetReferenceSpec>,
+    /// Plan A: the plant times, s, at whose first cycle the IRIS region is kept for the
+    /// paths plot (the paper's Fig. 5 yellow regions). Default: none.
+    pub iris_at_s: Vec<f64>,
 }
 
 impl Default for SimSettings {
@@ -188,6 +207,8 @@ impl Default for SimSettings {
             modes: None,
             guard_compute: GuardCompute::default(),
             guard_compute_model: GuardComputeModel::default(),
+            frenet: None,
+            iris_at_s: Vec::new(),
         }
     }
 }
@@ -276,6 +297,18 @@ pub struct SimSetup {
     pub warnings: Vec<String>,
     /// Faults injected into every mode (`guard sim --fault`; none by default).
     pub faults: Vec<super::fault::InjectedFault>,
+    /// The scenario's `[world]`: obstacles and a scripted lead vehicle (none by default).
+    pub world: Option<WorldSpec>,
+}
+
+/// A Plan-A planner for one run and the handles the harness feeds it through.
+pub struct PlanAParts {
+    pub planner: PlanA,
+    /// Where the harness writes the lead vehicle as sensed at each cycle's start (with
+    /// `[guard.sim.frenet]` and a lead in the world).
+    pub lead_feed: Option<LeadFeed>,
+    pub frenet_stats: Option<Arc<FrenetStats>>,
+    pub regions: Option<RegionLog>,
 }
 
 impl SimSetup {
@@ -286,6 +319,22 @@ impl SimSetup {
         let table = PolicyTable::from_scenario(&scenario)?;
         let policy = policy_for(&scenario, &table)?;
         let (guard, settings) = guard_config(&scenario, &vehicle, scenario.guard.as_ref())?;
+        let world = match &scenario.world {
+            None => None,
+            Some(t) => {
+                let spec: WorldSpec = toml::Value::Table(t.clone())
+                    .try_into()
+                    .map_err(|e: toml::de::Error| field("world", e.message().to_string()))?;
+                spec.build().map_err(|e| field("world", e.to_string()))?;
+                Some(spec)
+            }
+        };
+        if world.is_some() && guard.plan != PlanMode::PlanA {
+            return Err(field(
+                "world",
+                "only Plan A (`[guard] plan = \"a\"`) sees the world's obstacles; the policy modes would drive through them",
+            ));
+        }
         let delay_model = scenario.compute_delay_model();
         let mut warnings = Vec::new();
         if let Some(values) = delay_model.trace_values()? {
@@ -309,6 +358,7 @@ impl SimSetup {
             constant_bound_s,
             warnings,
             faults: Vec::new(),
+            world,
         };
         // A bound derived from a trace in the wrong unit fails its range: say why.
         setup.validate().map_err(|e| match setup.warnings.first() {
@@ -361,11 +411,24 @@ impl SimSetup {
             Mode::Influence,
             Mode::Calibrated,
             Mode::NoShift,
+            Mode::Horizon,
         ] {
             self.guard_config(m)?;
         }
         if self.guard.plan == PlanMode::PlanA {
             self.plan_a_reference()?;
+            if let Some(f) = &s.frenet {
+                FrenetReference::new(f, LeadFeed::default(), Arc::default())
+                    .map_err(|e| field("guard.sim.frenet", e.to_string()))?;
+            }
+        } else if s.frenet.is_some() {
+            return Err(field("guard.sim.frenet", "needs `[guard] plan = \"a\"`"));
+        }
+        if let Some(t) = s.iris_at_s.iter().find(|t| !(t.is_finite() && **t >= 0.0)) {
+            return Err(field(
+                "guard.sim.iris_at_s",
+                format!("{t} must be finite and >= 0"),
+            ));
         }
         Ok(())
     }
@@ -389,18 +452,51 @@ impl SimSetup {
     }
 
     /// The Plan-A planner of a guarded mode's configuration `cfg` (reference from
-    /// [`SimSetup::plan_a_reference`], the scenario's `[guard.plan_a] obstacles`).
-    pub fn plan_a_planner(&self, cfg: &GuardConfig) -> Result<PlanA, SimError> {
-        let obstacles = cfg
+    /// [`SimSetup::plan_a_reference`], or the Frenet planner with `[guard.sim.frenet]`; the
+    /// scenario's `[guard.plan_a] obstacles` and the world's static obstacles, which the guard
+    /// sees exactly: no perception error is simulated).
+    pub fn plan_a_planner(&self, cfg: &GuardConfig) -> Result<PlanAParts, SimError> {
+        let mut obstacles = cfg
             .plan_a
             .obstacle_polygons()
             .map_err(|e| field("guard.plan_a.obstacles", e.to_string()))?;
-        PlanA::new(
+        if let Some(w) = &self.world {
+            let built = w.build().map_err(|e| field("world", e.to_string()))?;
+            obstacles.extend(built.obstacles().iter().cloned());
+        }
+        let mut planner = PlanA::new(
             cfg,
             self.plan_a_reference()?,
             Box::new(StaticObstacles(obstacles)),
         )
-        .map_err(|e| field("guard.plan_a", e.to_string()))
+        .map_err(|e| field("guard.plan_a", e.to_string()))?;
+        let (mut lead_feed, mut frenet_stats) = (None, None);
+        if let Some(f) = &self.settings.frenet {
+            let feed = LeadFeed::default();
+            let stats = Arc::new(FrenetStats::default());
+            let provider = FrenetReference::new(f, feed.clone(), stats.clone())
+                .map_err(|e| field("guard.sim.frenet", e.to_string()))?;
+            planner = planner.with_reference_provider(Box::new(provider));
+            lead_feed = Some(feed);
+            frenet_stats = Some(stats);
+        }
+        let regions = (!self.settings.iris_at_s.is_empty()).then(|| {
+            let log = RegionLog::new(
+                self.settings
+                    .iris_at_s
+                    .iter()
+                    .map(|t| crate::clock::secs_to_ns(*t))
+                    .collect(),
+            );
+            planner.set_region_log(log.clone());
+            log
+        });
+        Ok(PlanAParts {
+            planner,
+            lead_feed,
+            frenet_stats,
+            regions,
+        })
     }
 
     /// Sets `t̂_c` of the constant-bound mode, s.
@@ -428,6 +524,10 @@ impl SimSetup {
             Mode::Influence => Some(self.settings.influence.clone()),
             Mode::Calibrated => Some(self.settings.calibrated.clone()),
             Mode::NoShift => Some("none".into()),
+            Mode::Horizon => Some(format!(
+                "constant:{}",
+                self.guard.horizon as f64 * self.guard.dt_s
+            )),
         }
     }
 

@@ -5,6 +5,8 @@
 //! - [`config`]: the scenario's `[guard]` table and the harness settings, resolved into a
 //!   [`SimSetup`]; the [`Mode`]s;
 //! - [`run`]: one mode on the simulated clock ([`run_mode`]), its timeline and end conditions;
+//! - [`scene`]: the scenario's `[world]` (obstacles, a scripted lead) in a run, and what it
+//!   reports: collision, clearances, deviation from Plan A's reference;
 //! - [`report`]: all modes of a scenario ([`run_modes`]), the table, JSON and CSV output;
 //! - [`plots`]: the PNG plots (paths on the track, lateral error over distance, measured vs
 //!   estimated computation time);
@@ -24,6 +26,7 @@ pub mod killsweep;
 pub mod plots;
 pub mod report;
 pub mod run;
+pub mod scene;
 pub mod sweep;
 
 pub use config::{Mode, SimError, SimSettings, SimSetup};

@@ -32,6 +32,7 @@ pub fn mode_color(m: Mode) -> RGBColor {
         Mode::Influence => RGBColor(31, 119, 180),
         Mode::Calibrated => RGBColor(44, 160, 44),
         Mode::NoShift => RGBColor(148, 103, 189),
+        Mode::Horizon => RGBColor(140, 86, 75),
     }
 }
 

@@ -68,8 +68,95 @@ impl SimReport {
         );
         out.push_str(&table_rows(&self.modes));
         out.push_str(&fault_rows(&self.modes));
+        out.push_str(&world_rows(&self.modes));
         out
     }
+
+    /// A mode's name in the world tables (Plan A's delay modes).
+    fn world_label(&self, m: Mode) -> String {
+        match m {
+            Mode::NoShift => "no compensation".into(),
+            Mode::Constant => format!("constant {} s", self.constant_bound_s),
+            Mode::Horizon => format!(
+                "horizon length {} s",
+                self.horizon as f64 * self.dt_s
+            ),
+            Mode::Influence => "INFLUENCE".into(),
+            Mode::Calibrated => "calibrated INFLUENCE (5 %)".into(),
+            m => mode_label(m).into(),
+        }
+    }
+
+    /// The Markdown table of a scenario with a `[world]` (docs/experiments_ab.md): per mode,
+    /// collision, clearances, deviation from the reference, overshoot, goal.
+    pub fn world_markdown(&self) -> String {
+        let mut out = String::from(
+            "| mode | collision | min clearance to obstacles (m) | closest approach to the lead (m) | max deviation (m) | RMS deviation (m) | overshoot (m) | reached the goal | Frenet cycles without a plan | late plans | t_c <= bound |\n",
+        );
+        out.push_str("| --- | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |\n");
+        let f2 = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+        for r in &self.modes {
+            let Some(w) = &r.world else { continue };
+            let _ = writeln!(
+                out,
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                self.world_label(r.mode),
+                w.first_collision_s
+                    .map_or("no".to_string(), |t| format!("yes ({t:.2} s)")),
+                f2(w.min_obstacle_clearance_m),
+                f2(w.min_lead_distance_m),
+                f2(w.max_deviation_m),
+                f2(w.rms_deviation_m),
+                f2(w.overshoot_m),
+                w.reached_goal.map_or("-", |g| if g { "yes" } else { "no" }),
+                w.frenet_failures.map_or("-".to_string(), |n| n.to_string()),
+                r.late_plans.map_or("-".to_string(), |n| n.to_string()),
+                r.tc_coverage
+                    .map_or("-".to_string(), |c| format!("{:.0} %", 100.0 * c)),
+            );
+        }
+        out
+    }
+}
+
+/// With a `[world]`, per mode: collision, clearances, deviation from the reference, overshoot,
+/// goal. Empty without a world.
+pub fn world_rows(rows: &[ModeSummary]) -> String {
+    let mut out = String::new();
+    if rows.iter().all(|r| r.world.is_none()) {
+        return out;
+    }
+    let f2 = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    let _ = writeln!(out, "world:");
+    let _ = writeln!(
+        out,
+        "{:<11} {:>10} {:>10} {:>9} {:>8} {:>8} {:>9} {:>5} {:>8}",
+        "mode", "collision", "obstacle", "lead", "max dev", "RMS dev", "overshoot", "goal", "frenet"
+    );
+    let _ = writeln!(
+        out,
+        "{:<11} {:>10} {:>10} {:>9} {:>8} {:>8} {:>9} {:>5} {:>8}",
+        "", "at s", "min m", "min m", "m", "m", "m", "", "no plan"
+    );
+    for r in rows {
+        let Some(w) = &r.world else { continue };
+        let line = format!(
+            "{:<11} {:>10} {:>10} {:>9} {:>8} {:>8} {:>9} {:>5} {:>8}",
+            r.mode.name(),
+            w.first_collision_s
+                .map_or("no".to_string(), |t| format!("{t:.2}")),
+            f2(w.min_obstacle_clearance_m),
+            f2(w.min_lead_distance_m),
+            f2(w.max_deviation_m),
+            f2(w.rms_deviation_m),
+            f2(w.overshoot_m),
+            w.reached_goal.map_or("-", |g| if g { "yes" } else { "no" }),
+            w.frenet_failures.map_or("-".to_string(), |n| n.to_string()),
+        );
+        out.push_str(line.trim_end());
+        out.push('\n');
+    }
+    out
 }
 
 /// What a mode is, in the tables of README.md and docs/experiment.md.
@@ -81,6 +168,7 @@ pub fn mode_label(m: Mode) -> &'static str {
         Mode::Influence => "guard, INFLUENCE",
         Mode::Calibrated => "guard, calibrated INFLUENCE (5 %)",
         Mode::NoShift => "guard, Plan-B QP without the shift",
+        Mode::Horizon => "guard, constant bound of the horizon length",
     }
 }
 
@@ -88,6 +176,9 @@ impl SimReport {
     /// The Markdown table of README.md and docs/experiment.md (`guard sim --markdown`): one row
     /// per mode. The committed copies are checked against this by `guard/tests/doc_tables.rs`.
     pub fn markdown(&self) -> String {
+        if self.modes.iter().any(|m| m.world.is_some()) {
+            return self.world_markdown();
+        }
         let mut out = String::new();
         out.push_str(
             "| mode | laps | off-track | loss of control | RMS e_y (m) | max e_y (m) | late plans | peak speed (m/s) |\n",
@@ -218,6 +309,7 @@ fn padded_rows(rows: &[ModeSummary]) -> String {
                     super::run::EndReason::Crashed => "crash",
                     super::run::EndReason::Stopped => "stopped",
                     super::run::EndReason::NonFinite => "NaN",
+                    super::run::EndReason::Collision => "collision",
                 },
                 f.lap
             ),

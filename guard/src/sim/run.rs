@@ -54,6 +54,10 @@ use crate::policy::{Policy, PolicyAnswer, PolicyFault};
 use crate::precompensator::{Precompensator, SinkError};
 
 use super::config::{Mode, SimError, SimSetup};
+use super::scene::{Scene, WorldSummary};
+use crate::plan_a::planner::{KeptRegion, RegionLog};
+use crate::planning::frenet_reference::FrenetStats;
+use crate::world::ClearanceSample;
 use super::fault::{FaultKind, InjectedFault, STATE_JUMP_M};
 use super::guard_compute::GuardCompute;
 
@@ -86,6 +90,9 @@ pub enum EndReason {
     /// Standing still for [`STOPPED_FOR_NS`] (e.g. after the guard's minimum-risk stop): the
     /// laps will never come.
     Stopped,
+    /// The ego's outline touched an obstacle or the lead (`[world]`, unless
+    /// `stop_on_collision = false`).
+    Collision,
     NonFinite,
 }
 
@@ -187,6 +194,10 @@ pub struct ModeSummary {
     pub reaction_s: Option<f64>,
     /// From the first fault to the first primary cycle after the reaction, s (`None`: never).
     pub recovered_s: Option<f64>,
+    /// With a `[world]`: collision, clearances, deviation from the reference
+    /// ([`super::scene`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub world: Option<WorldSummary>,
 }
 
 /// A recorded sample (every `record_period_s`).
@@ -222,6 +233,10 @@ pub struct ModeRun {
     pub events: Vec<Event>,
     /// The per-sample CSV (`plant::record` columns), when asked for.
     pub csv: Option<Vec<u8>>,
+    /// With a `[world]`: the decimated clearance samples (ego and lead poses, distances).
+    pub clearance: Vec<ClearanceSample>,
+    /// Plan A's IRIS regions kept at `[guard.sim] iris_at_s`.
+    pub regions: Vec<KeptRegion>,
 }
 
 /// What to keep besides the summary.
@@ -373,6 +388,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     // The plant's current epoch (plant-restart): its start, and the sequence number there.
     let (mut epoch_ns, mut epoch_seq) = (0u64, 0u64);
     let mut cycle_deadline_ns = 0u64;
+    let (mut lead_feed, mut frenet_stats, mut region_log) = (None, None, None);
     let mut driver = if mode.is_guarded() {
         let cfg = setup.guard_config(mode)?;
         cycle_deadline_ns = secs_to_ns(cfg.cycle_deadline_s);
@@ -381,9 +397,13 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
             fault: policy_fault.clone(),
         });
         let (core, tube) = if cfg.plan == PlanMode::PlanA {
-            let planner = setup.plan_a_planner(&cfg)?;
-            let tube = Box::new(planner.table().clone());
-            let core = GuardCore::with_planner(cfg, Box::new(planner), Box::new(NoPolicy), None)?;
+            let parts = setup.plan_a_planner(&cfg)?;
+            let tube = Box::new(parts.planner.table().clone());
+            lead_feed = parts.lead_feed;
+            frenet_stats = parts.frenet_stats;
+            region_log = parts.regions;
+            let core =
+                GuardCore::with_planner(cfg, Box::new(parts.planner), Box::new(NoPolicy), None)?;
             (core, Some(tube))
         } else {
             (GuardCore::new(cfg, primary, None)?, None)
@@ -412,6 +432,22 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     let runoff_m = setup.settings.runoff_m;
     let c_r_over_l = vehicle.c_r / vehicle.wheelbase_m();
 
+    // The world, deviations measured against Plan A's fixed reference path.
+    let mut scene = match &setup.world {
+        Some(w) => {
+            let reference = if setup.guard.plan == PlanMode::PlanA && setup.settings.frenet.is_none() {
+                Some(setup.plan_a_reference()?)
+            } else {
+                None
+            };
+            Some(Scene::new(w, reference).map_err(|e| SimError::Field {
+                field: "world".into(),
+                reason: e,
+            })?)
+        }
+        None => None,
+    };
+    let mut world_ns = 0u64;
     let mut detector = EventDetector::new(sc.events);
     let mut events: Vec<Event> = Vec::new();
     let mut csv = if keep.csv {
@@ -565,6 +601,11 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
                     }
                 }
                 Driver::Guard { core, clock, .. } => {
+                    // What the ego's sensors see of the lead at the cycle's start.
+                    if let (Some(feed), Some(sc)) = (&lead_feed, &scene) {
+                        *feed.lock().unwrap_or_else(|e| e.into_inner()) =
+                            sc.lead_observation(now_ns as f64 * 1e-9);
+                    }
                     clock.set_ns(guard_ns(now_ns));
                     let started = std::time::Instant::now();
                     let plan = core.plan(&state, clock);
@@ -617,6 +658,19 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
                 }
             }
             let truth = plant.state();
+            if let Some(sc) = &mut scene {
+                sc.step(world_ns as f64 * 1e-9, now_ns.saturating_sub(world_ns) as f64 * 1e-9);
+                world_ns = now_ns;
+                let v = sc.observe(&truth);
+                if v.collided && sc.stops_on_collision() {
+                    end = EndReason::Collision;
+                    break;
+                }
+                if v.at_goal {
+                    end = EndReason::Completed;
+                    break;
+                }
+            }
             let before = events.len();
             let p = detector.observe(track, &truth, &mut events);
             observe_stats(&mut stats, &truth, p.lateral_error_m, c_r_over_l);
@@ -740,8 +794,18 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         }
     }
     let laps = detector.laps();
-    let success =
-        off == 0 && loc == 0 && end == EndReason::Completed && sc.laps.is_none_or(|l| laps >= l);
+    let frenet = frenet_stats.as_ref().map(|f: &std::sync::Arc<FrenetStats>| {
+        (
+            f.plans.load(Ordering::Relaxed),
+            f.failures.load(Ordering::Relaxed),
+        )
+    });
+    let world = scene.as_ref().map(|w| w.summary(frenet));
+    let success = off == 0
+        && loc == 0
+        && end == EndReason::Completed
+        && sc.laps.is_none_or(|l| laps >= l)
+        && world.as_ref().is_none_or(|w| !w.collision);
     let failed_after_fault = |f_ns: u64| {
         events.iter().any(|e| {
             e.time_ns >= f_ns
@@ -800,6 +864,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         reaction_s: reaction_ns.map(|n| n as f64 * 1e-9),
         recovered_s: recovered_ns.map(|n| n as f64 * 1e-9),
         faults,
+        world,
     };
     Ok(ModeRun {
         summary,
@@ -807,6 +872,11 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         cycles: cycle_log,
         events,
         csv: csv.map(CsvWriter::into_inner),
+        clearance: match (keep.traces, scene) {
+            (true, Some(w)) => w.log.samples,
+            _ => Vec::new(),
+        },
+        regions: region_log.map(|l: RegionLog| l.regions()).unwrap_or_default(),
     })
 }
 

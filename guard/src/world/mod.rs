@@ -34,6 +34,8 @@ pub enum WorldError {
     Lead(#[from] LeadError),
     #[error("world lead path: {0}")]
     LeadPath(#[from] PathError),
+    #[error("world {field}: {why}")]
+    Field { field: &'static str, why: String },
 }
 
 /// One obstacle as written in a scenario: `{ box = [x0, y0, x1, y1] }` or
@@ -87,20 +89,76 @@ fn default_lead_period_s() -> f64 {
 }
 
 /// A world as written in a scenario.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WorldSpec {
     #[serde(default)]
     pub obstacles: Vec<ObstacleSpec>,
     #[serde(default)]
     pub lead: Option<LeadVehicleSpec>,
-    /// Ego outline in its body frame about the rear axle; default the authors' Prius.
+    /// Ego outline in its body frame about the plant's reference point (the dynamic model's
+    /// centre of mass); default the authors' Prius outline about its rear axle.
     #[serde(default)]
     pub ego_footprint: Option<Vec<[f64; 2]>>,
+    /// A run of `guard sim` is complete when the ego's reference point is within `radius_m`
+    /// of `(x_m, y_m)` (Experiment A's end of the path).
+    #[serde(default)]
+    pub goal: Option<GoalSpec>,
+    /// Two points whose projections on the reference path bound the stretch where the
+    /// largest deviation is reported as the overshoot (Experiment A: the straight after the
+    /// first turn).
+    #[serde(default)]
+    pub overshoot_between: Option<[[f64; 2]; 2]>,
+    /// End the run at the first collision (default: nothing after it means anything).
+    #[serde(default = "yes")]
+    pub stop_on_collision: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// `[world] goal`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalSpec {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub radius_m: f64,
+}
+
+impl Default for WorldSpec {
+    fn default() -> Self {
+        Self {
+            obstacles: Vec::new(),
+            lead: None,
+            ego_footprint: None,
+            goal: None,
+            overshoot_between: None,
+            stop_on_collision: true,
+        }
+    }
 }
 
 impl WorldSpec {
     pub fn build(&self) -> Result<World, WorldError> {
+        if let Some(g) = &self.goal {
+            if !(g.x_m.is_finite() && g.y_m.is_finite() && g.radius_m.is_finite() && g.radius_m > 0.0)
+            {
+                return Err(WorldError::Field {
+                    field: "goal",
+                    why: format!("{g:?}: coordinates must be finite and radius_m > 0"),
+                });
+            }
+        }
+        if let Some(pts) = &self.overshoot_between {
+            if pts.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(WorldError::Field {
+                    field: "overshoot_between",
+                    why: "coordinates must be finite".into(),
+                });
+            }
+        }
         let obstacles = self
             .obstacles
             .iter()

@@ -21,7 +21,11 @@ fn repo_root() -> PathBuf {
 fn run(scenario: &str) -> SimReport {
     let path = repo_root().join("guard/scenarios").join(scenario);
     let setup = SimSetup::load(&path).expect("the scenario loads");
-    let modes = setup.settings.modes.clone().expect("the scenario lists its modes");
+    let modes = setup
+        .settings
+        .modes
+        .clone()
+        .expect("the scenario lists its modes");
     run_modes(&setup, &modes, Keep::default())
         .expect("every mode runs")
         .0
@@ -35,9 +39,14 @@ fn check_doc_table(name: &str, table: &str) {
     let open = format!(
         "<!-- generated: guard sim --scenario guard/scenarios/{name} --markdown --no-files -->\n"
     );
-    let start = text.find(&open).unwrap_or_else(|| panic!("no {open:?} in {}", path.display()))
+    let start = text
+        .find(&open)
+        .unwrap_or_else(|| panic!("no {open:?} in {}", path.display()))
         + open.len();
-    let end = start + text[start..].find("<!-- end generated -->").expect("block closes");
+    let end = start
+        + text[start..]
+            .find("<!-- end generated -->")
+            .expect("block closes");
     if text[start..end] == *table {
         return;
     }

@@ -463,7 +463,10 @@ fn cold_guess(
     dt_s: f64,
     accel_range: (f64, f64),
 ) -> Trajectory {
-    let (lo, hi) = (accel_range.0.min(accel_range.1), accel_range.0.max(accel_range.1));
+    let (lo, hi) = (
+        accel_range.0.min(accel_range.1),
+        accel_range.0.max(accel_range.1),
+    );
     let mut xs = vec![x0.clone()];
     let mut us = Vec::with_capacity(reference.len().saturating_sub(1));
     for r in reference.iter().skip(1) {
@@ -553,7 +556,11 @@ impl Planner for PlanA {
                     )
                 })
                 .collect::<Vec<f64>>();
-            if let Some(log) = self.region_log.as_ref().filter(|l| l.wants(input.first_slot_ns)) {
+            if let Some(log) = self
+                .region_log
+                .as_ref()
+                .filter(|l| l.wants(input.first_slot_ns))
+            {
                 let tightened: Vec<HalfPlane> = region
                     .planes
                     .iter()

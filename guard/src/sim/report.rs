@@ -77,10 +77,7 @@ impl SimReport {
         match m {
             Mode::NoShift => "no compensation".into(),
             Mode::Constant => format!("constant {} s", self.constant_bound_s),
-            Mode::Horizon => format!(
-                "horizon length {} s",
-                self.horizon as f64 * self.dt_s
-            ),
+            Mode::Horizon => format!("horizon length {} s", self.horizon as f64 * self.dt_s),
             Mode::Influence => "INFLUENCE".into(),
             Mode::Calibrated => "calibrated INFLUENCE (5 %)".into(),
             m => mode_label(m).into(),
@@ -93,7 +90,9 @@ impl SimReport {
         let mut out = String::from(
             "| mode | collision | min clearance to obstacles (m) | closest approach to the lead (m) | max deviation (m) | RMS deviation (m) | overshoot (m) | reached the goal | Frenet cycles without a plan | late plans | t_c <= bound |\n",
         );
-        out.push_str("| --- | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |\n");
+        out.push_str(
+            "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |\n",
+        );
         let f2 = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
         for r in &self.modes {
             let Some(w) = &r.world else { continue };
@@ -131,7 +130,15 @@ pub fn world_rows(rows: &[ModeSummary]) -> String {
     let _ = writeln!(
         out,
         "{:<11} {:>10} {:>10} {:>9} {:>8} {:>8} {:>9} {:>5} {:>8}",
-        "mode", "collision", "obstacle", "lead", "max dev", "RMS dev", "overshoot", "goal", "frenet"
+        "mode",
+        "collision",
+        "obstacle",
+        "lead",
+        "max dev",
+        "RMS dev",
+        "overshoot",
+        "goal",
+        "frenet"
     );
     let _ = writeln!(
         out,

@@ -54,12 +54,12 @@ use crate::policy::{Policy, PolicyAnswer, PolicyFault};
 use crate::precompensator::{Precompensator, SinkError};
 
 use super::config::{Mode, SimError, SimSetup};
+use super::fault::{FaultKind, InjectedFault, STATE_JUMP_M};
+use super::guard_compute::GuardCompute;
 use super::scene::{Scene, WorldSummary};
 use crate::plan_a::planner::{KeptRegion, RegionLog};
 use crate::planning::frenet_reference::FrenetStats;
 use crate::world::ClearanceSample;
-use super::fault::{FaultKind, InjectedFault, STATE_JUMP_M};
-use super::guard_compute::GuardCompute;
 
 /// Detection and statistics sampling period (the plant's 1 kHz).
 const SAMPLE_NS: u64 = 1_000_000;
@@ -435,11 +435,12 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
     // The world, deviations measured against Plan A's fixed reference path.
     let mut scene = match &setup.world {
         Some(w) => {
-            let reference = if setup.guard.plan == PlanMode::PlanA && setup.settings.frenet.is_none() {
-                Some(setup.plan_a_reference()?)
-            } else {
-                None
-            };
+            let reference =
+                if setup.guard.plan == PlanMode::PlanA && setup.settings.frenet.is_none() {
+                    Some(setup.plan_a_reference()?)
+                } else {
+                    None
+                };
             Some(Scene::new(w, reference).map_err(|e| SimError::Field {
                 field: "world".into(),
                 reason: e,
@@ -659,7 +660,10 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
             }
             let truth = plant.state();
             if let Some(sc) = &mut scene {
-                sc.step(world_ns as f64 * 1e-9, now_ns.saturating_sub(world_ns) as f64 * 1e-9);
+                sc.step(
+                    world_ns as f64 * 1e-9,
+                    now_ns.saturating_sub(world_ns) as f64 * 1e-9,
+                );
                 world_ns = now_ns;
                 let v = sc.observe(&truth);
                 if v.collided && sc.stops_on_collision() {
@@ -794,12 +798,14 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         }
     }
     let laps = detector.laps();
-    let frenet = frenet_stats.as_ref().map(|f: &std::sync::Arc<FrenetStats>| {
-        (
-            f.plans.load(Ordering::Relaxed),
-            f.failures.load(Ordering::Relaxed),
-        )
-    });
+    let frenet = frenet_stats
+        .as_ref()
+        .map(|f: &std::sync::Arc<FrenetStats>| {
+            (
+                f.plans.load(Ordering::Relaxed),
+                f.failures.load(Ordering::Relaxed),
+            )
+        });
     let world = scene.as_ref().map(|w| w.summary(frenet));
     let success = off == 0
         && loc == 0
@@ -876,7 +882,9 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
             (true, Some(w)) => w.log.samples,
             _ => Vec::new(),
         },
-        regions: region_log.map(|l: RegionLog| l.regions()).unwrap_or_default(),
+        regions: region_log
+            .map(|l: RegionLog| l.regions())
+            .unwrap_or_default(),
     })
 }
 

@@ -143,7 +143,10 @@ impl Default for WorldSpec {
 impl WorldSpec {
     pub fn build(&self) -> Result<World, WorldError> {
         if let Some(g) = &self.goal {
-            if !(g.x_m.is_finite() && g.y_m.is_finite() && g.radius_m.is_finite() && g.radius_m > 0.0)
+            if !(g.x_m.is_finite()
+                && g.y_m.is_finite()
+                && g.radius_m.is_finite()
+                && g.radius_m > 0.0)
             {
                 return Err(WorldError::Field {
                     field: "goal",

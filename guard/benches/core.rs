@@ -34,7 +34,7 @@ use criterion::{criterion_group, Criterion};
 use guard::clock::{Clock, MonotonicClock};
 use guard::core::{GuardConfig, GuardCore};
 use guard::mlp_policy::MlpPolicy;
-use guard::step_response_qp::{QpParams, QpReport, StepResponseQp};
+use guard::step_response_qp::{Alignment, QpParams, QpReport, StepResponseQp};
 use ipc_schema::VehicleState;
 use plant::track::Track;
 use policy_example::{DrivingPolicy, PolicyConfig};
@@ -68,6 +68,7 @@ fn qp_params(n: usize) -> QpParams {
         r_ac: 1e-3,
         steering_max_rad: 40f64.to_radians(),
         rate_max_radps: 2.0,
+        alignment: Alignment::EndOfSlot,
     }
 }
 

@@ -95,7 +95,7 @@ use crate::rollout::{
 };
 use crate::shift::shift_state;
 use crate::state_check::{StateCheck, StateCheckConfig, StateCheckCounters};
-use crate::step_response_qp::{QpError, QpParams, QpPath, QpReport, QpStatus};
+use crate::step_response_qp::{Alignment, QpError, QpParams, QpPath, QpReport, QpStatus};
 use crate::watchdog::{CycleHealth, Fault, Transition, Watchdog, WatchdogParams};
 
 /// What the primary's plan is made of.
@@ -158,6 +158,7 @@ impl ModelConfig {
 /// t_a_s = 0.0                    # actuator command-processing delay t_a
 /// q_ac = 5.0                     # Eq. (5) tracking weight (authors: 5)
 /// r_ac = 0.001                   # Eq. (5) effort weight (authors: 0)
+/// qp_alignment = "end_of_slot"   # or "slot_average" (guard::step_response_qp, "Alignment")
 /// steering_max_rad = 0.6981      # 40 degrees (authors' bound)
 /// steering_rate_max_radps = 2.0
 /// accel_min_mps2 = -8.0
@@ -205,6 +206,9 @@ pub struct GuardConfig {
     pub t_a_s: f64,
     pub q_ac: f64,
     pub r_ac: f64,
+    /// Which lagged steering Eq. (5) compares with the rollout (`"end_of_slot"`, the paper's,
+    /// or `"slot_average"`; `guard::step_response_qp`, "Alignment").
+    pub qp_alignment: Alignment,
     pub steering_max_rad: f64,
     pub steering_rate_max_radps: f64,
     pub accel_min_mps2: f64,
@@ -240,6 +244,7 @@ impl Default for GuardConfig {
             t_a_s: 0.0,
             q_ac: 5.0,
             r_ac: 1e-3,
+            qp_alignment: Alignment::EndOfSlot,
             steering_max_rad: 40f64.to_radians(),
             steering_rate_max_radps: 2.0,
             accel_min_mps2: -8.0,
@@ -442,6 +447,7 @@ impl GuardConfig {
             r_ac: self.r_ac,
             steering_max_rad: self.steering_max_rad,
             rate_max_radps: self.steering_rate_max_radps,
+            alignment: self.qp_alignment,
         }
     }
 

@@ -168,7 +168,7 @@ mod tests {
     /// and any actual steering.
     #[test]
     fn the_plan_b_qp_solves_at_every_corner_of_its_parameter_ranges() {
-        use crate::step_response_qp::{QpParams, QpStatus, StepResponseQp};
+        use crate::step_response_qp::{Alignment, QpParams, QpStatus, StepResponseQp};
         let ends = |key: &str| {
             let r = param(GUARD, key).range;
             // Open ends are approached from inside.
@@ -176,6 +176,22 @@ mod tests {
             [lo, r.hi]
         };
         let mut solved = 0;
+        let mut check = |p: QpParams| {
+            let n = p.horizon;
+            let sm = p.steering_max_rad;
+            let mut qp = StepResponseQp::new(p).unwrap();
+            for case in 0..3 {
+                let u_ref: Vec<f64> = (0..n)
+                    .map(|i| 2.0 * sm * ((i + case) as f64 * 0.7).sin())
+                    .collect();
+                let u0 = sm * [0.0, 0.9, -0.9][case];
+                let rep = qp
+                    .solve_with_first_range(&u_ref, u0, f64::NEG_INFINITY, f64::INFINITY)
+                    .unwrap();
+                assert_ne!(rep.status, QpStatus::Failed, "{p:?} case {case}");
+                solved += 1;
+            }
+        };
         for n in ends("horizon") {
             for dt in ends("dt_s") {
                 for k in ends("model.k_delta_per_s") {
@@ -183,35 +199,18 @@ mod tests {
                         for r in ends("r_ac") {
                             for sm in ends("steering_max_rad") {
                                 for rate in ends("steering_rate_max_radps") {
-                                    let p = QpParams {
-                                        horizon: n as usize,
-                                        dt_s: dt,
-                                        k_delta_per_s: k,
-                                        q_ac: q,
-                                        r_ac: r,
-                                        steering_max_rad: sm,
-                                        rate_max_radps: rate,
-                                    };
-                                    let mut qp = StepResponseQp::new(p).unwrap();
-                                    for case in 0..3 {
-                                        let u_ref: Vec<f64> = (0..n as usize)
-                                            .map(|i| 2.0 * sm * ((i + case) as f64 * 0.7).sin())
-                                            .collect();
-                                        let u0 = sm * [0.0, 0.9, -0.9][case];
-                                        let rep = qp
-                                            .solve_with_first_range(
-                                                &u_ref,
-                                                u0,
-                                                f64::NEG_INFINITY,
-                                                f64::INFINITY,
-                                            )
-                                            .unwrap();
-                                        assert_ne!(
-                                            rep.status,
-                                            QpStatus::Failed,
-                                            "{p:?} case {case}"
-                                        );
-                                        solved += 1;
+                                    for alignment in [Alignment::EndOfSlot, Alignment::SlotAverage]
+                                    {
+                                        check(QpParams {
+                                            horizon: n as usize,
+                                            dt_s: dt,
+                                            k_delta_per_s: k,
+                                            q_ac: q,
+                                            r_ac: r,
+                                            steering_max_rad: sm,
+                                            rate_max_radps: rate,
+                                            alignment,
+                                        });
                                     }
                                 }
                             }
@@ -220,6 +219,6 @@ mod tests {
                 }
             }
         }
-        assert_eq!(solved, 3 << 7);
+        assert_eq!(solved, 3 << 8);
     }
 }

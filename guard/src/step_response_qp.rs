@@ -28,12 +28,33 @@
 //!
 //! Clarabel gets it in lifted form, with `y` as variables and the lag recursion as `N` equality
 //! rows: `x = [u_1..u_N, y_1..y_N]`, `½ xᵀ P x + qᵀ x` with `P = diag(R_ac I, Q_ac I)` and
-//! `q = [0, -Q_ac û]`; equalities `y_k - a y_{k-1} - (1 - a) u_k = 0` (`= a u_0` for `k = 1`);
+//! `q = [0, -Q_ac û]`; equalities `y_k - a y_{k-1} - (1 - a) u_k = 0` (`= a u_0` for `k = 1`;
+//! for the slot average below, the same rows for `ȳ`);
 //! the bounds are `4N` rows of a nonnegative cone. This is the same problem as the dense
 //! `min_u Q_ac |G u + g u_0 - û|^2 + R_ac |u|^2` (the tests check the solution against that
 //! closed form), but its KKT system is banded instead of having a dense `N x N` block, which
 //! makes each interior-point iteration cheaper (76 against 90 us median at `N = 20` in one
 //! side-by-side comparison, see BENCHMARKS.md).
+//!
+//! # Alignment: the end of the slot, or the slot average (issue 13, item 2)
+//!
+//! Eq. (5) as printed compares `û_k` with the lagged steering at the *end* of slot `k`,
+//! `y_k`. The steering acts on the car during the whole slot, and the rollout's `û_k` is the
+//! policy's command for that slot, so matching the steering's slot *average* is the other
+//! natural reading. For a first-order lag from `y_{k-1}` under a constant `u_k`,
+//! `y(t) = u_k + (y_{k-1} - u_k) e^{-K t}`, so over the slot
+//!
+//! ```text
+//! ȳ_k = (1/dt) ∫_0^dt y(t) dt = (1 - b) u_k + b y_{k-1},   b = (1 - a) / (K dt),
+//! y_k =                         (1 - a) u_k + a y_{k-1},   a = e^{-K dt}.
+//! ```
+//!
+//! Both are `o_k = (1 - c) u_k + c y_{k-1}` (`c = a` or `c = b`, `0 < a < b < 1`), so the
+//! problem keeps its form: `G` stays lower triangular with diagonal `1 - c > 0` (so `H` stays
+//! positive definite), and in the lifted form the compared steering obeys
+//! `o_k - a o_{k-1} - (1 - c) u_k - (c - a) u_{k-1} = 0` (`o_1 - (1 - c) u_1 = c u_0`). The
+//! option is `QpParams::alignment` (`guard.qp_alignment`); which tracks better in closed loop is
+//! measured in docs/experiment.md.
 //!
 //! # Solving it: an exact fast path, clarabel as the reference and last resort
 //!
@@ -99,6 +120,20 @@ pub struct QpParams {
     pub steering_max_rad: f64,
     /// Steering-rate bound, rad/s (> 0).
     pub rate_max_radps: f64,
+    /// Which lagged steering the cost compares with `û_k` (module docs, "Alignment").
+    pub alignment: Alignment,
+}
+
+/// Which value of the lagged steering in slot `k` Eq. (5)'s cost compares with the rollout's
+/// `û_k` (module docs, "Alignment").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Alignment {
+    /// The paper's Eq. (5): the steering at the end of the slot, `y_k`.
+    #[default]
+    EndOfSlot,
+    /// The steering averaged over the slot, `ȳ_k` (issue 13, item 2).
+    SlotAverage,
 }
 
 /// An invalid QP parameter.
@@ -286,7 +321,7 @@ impl StepResponseQp {
         let mut p_nz = vec![0.0; 2 * n];
         fill_p(&params, &mut p_nz);
         let p = diagonal_csc(p_nz.clone());
-        let a = constraint_matrix(n, lag_factor(&params));
+        let a = constraint_matrix(n, lag_factor(&params), output_weight(&params));
         let q = vec![0.0; 2 * n];
         let mut b = vec![0.0; 5 * n];
         fill_b(
@@ -375,15 +410,31 @@ impl StepResponseQp {
         }
         let old = self.params;
         self.params = params;
-        let hessian_changed = (old.q_ac, old.r_ac, old.k_delta_per_s, old.dt_s)
-            != (params.q_ac, params.r_ac, params.k_delta_per_s, params.dt_s);
+        let hessian_changed = (
+            old.q_ac,
+            old.r_ac,
+            old.k_delta_per_s,
+            old.dt_s,
+            old.alignment,
+        ) != (
+            params.q_ac,
+            params.r_ac,
+            params.k_delta_per_s,
+            params.dt_s,
+            params.alignment,
+        );
         if !hessian_changed {
             // Only bounds changed: they enter through b on every solve.
             return Ok(());
         }
         fill_g(&self.params, &mut self.g_mat, &mut self.g_free);
         fill_p(&self.params, &mut self.p_nz);
-        self.a_nz = constraint_matrix(params.horizon, lag_factor(&self.params)).nzval;
+        self.a_nz = constraint_matrix(
+            params.horizon,
+            lag_factor(&self.params),
+            output_weight(&self.params),
+        )
+        .nzval;
         self.factor_hessian();
         self.solver
             .update_P(&self.p_nz)
@@ -727,18 +778,49 @@ impl StepResponseQp {
     }
 }
 
+/// `G` and `g` of the compared steering `o = G u + g u_0` (module docs, "Alignment"): with
+/// `c` = [`output_weight`], `o_k = (1 - c) u_k + c y_{k-1}` and `y_{k-1}` the end-of-slot
+/// steering (Eq. 5's step-response sum, `y_0 = u_0`), so `G[k][k] = 1 - c`,
+/// `G[k][j] = c (r_{k-j} - r_{k-j-1})` for `j < k` and `g_k = c (1 - r_{k-1})` (0-based `k`,
+/// `r_0 = 0`). For the end of the slot, `c = a` gives Eq. 5's
+/// `G[k][j] = r_{k-j+1} - r_{k-j}`, `g_k = 1 - r_{k+1}`.
 fn fill_g(p: &QpParams, g: &mut [f64], g_free: &mut [f64]) {
     let n = p.horizon;
-    for k in 0..n {
-        // 1-based k+1; r_0 = 0.
-        g_free[k] = 1.0 - p.step_response(k + 1);
-        for j in 0..n {
-            g[k * n + j] = if j <= k {
-                p.step_response(k - j + 1) - p.step_response(k - j)
-            } else {
-                0.0
-            };
+    // End-of-slot response: y_i = Σ_{j<=i} (r_{i-j+1} - r_{i-j}) u_j + (1 - r_{i+1}) u_0 (Eq. 5).
+    let end = |i: usize, j: usize| p.step_response(i - j + 1) - p.step_response(i - j);
+    match p.alignment {
+        Alignment::EndOfSlot => {
+            for k in 0..n {
+                g_free[k] = 1.0 - p.step_response(k + 1);
+                for j in 0..n {
+                    g[k * n + j] = if j <= k { end(k, j) } else { 0.0 };
+                }
+            }
         }
+        Alignment::SlotAverage => {
+            // ȳ_k = (1 - b) u_k + b y_{k-1}, y_{-1} = u_0.
+            let c = output_weight(p);
+            for k in 0..n {
+                g_free[k] = c * (1.0 - p.step_response(k));
+                for j in 0..n {
+                    g[k * n + j] = match j.cmp(&k) {
+                        std::cmp::Ordering::Equal => 1.0 - c,
+                        std::cmp::Ordering::Less => c * end(k - 1, j),
+                        std::cmp::Ordering::Greater => 0.0,
+                    };
+                }
+            }
+        }
+    }
+}
+
+/// `c` of `o_k = (1 - c) u_k + c y_{k-1}`: `a = e^{-K dt}` for the end of the slot (the exact
+/// lag step), `b = (1 - a) / (K dt)` for the slot average (module docs, "Alignment").
+fn output_weight(p: &QpParams) -> f64 {
+    let a = lag_factor(p);
+    match p.alignment {
+        Alignment::EndOfSlot => a,
+        Alignment::SlotAverage => (1.0 - a) / (p.k_delta_per_s * p.dt_s),
     }
 }
 
@@ -799,18 +881,20 @@ fn diagonal_csc(nz: Vec<f64>) -> CscMatrix<f64> {
     CscMatrix::new(n, n, (0..=n).collect(), (0..n).collect(), nz)
 }
 
-/// Rows `[0,N)`: the lag `y_k - a y_{k-1} - (1-a) u_k = b_k`. Then, on the `u` columns:
+/// Rows `[0,N)`: the lag of the compared steering, `o_k - a o_{k-1} - (1-c) u_k - (c-a) u_{k-1}
+/// = b_k` (module docs, "Alignment"; for the end of the slot `c = a`: `y_k - a y_{k-1} -
+/// (1-a) u_k`, and the `u_{k-1}` entry is a structural zero, so both alignments share one
+/// sparsity pattern). Then, on the `u` columns:
 /// `[N,2N)`: `u_i <= δ_max`; `[2N,3N)`: `-u_i <= δ_max`; `[3N,4N)`: `u_i - u_{i-1} <= ρ`;
 /// `[4N,5N)`: `u_{i-1} - u_i <= ρ` (for `i = 1` the rows are `u_1 <= hi`, `-u_1 <= -lo`).
-fn constraint_matrix(n: usize, a: f64) -> CscMatrix<f64> {
+fn constraint_matrix(n: usize, a: f64, c_out: f64) -> CscMatrix<f64> {
     let mut cols: Vec<Vec<(usize, f64)>> = Vec::with_capacity(2 * n);
     for j in 0..n {
-        let mut c = vec![
-            (j, -(1.0 - a)),
-            (n + j, 1.0),
-            (2 * n + j, -1.0),
-            (3 * n + j, 1.0),
-        ];
+        let mut c = vec![(j, -(1.0 - c_out))];
+        if j + 1 < n {
+            c.push((j + 1, -(c_out - a)));
+        }
+        c.extend([(n + j, 1.0), (2 * n + j, -1.0), (3 * n + j, 1.0)]);
         if j + 1 < n {
             c.push((3 * n + j + 1, -1.0));
         }
@@ -845,7 +929,7 @@ fn fill_b(p: &QpParams, u_start: f64, first_lo: f64, first_hi: f64, b: &mut [f64
     let n = p.horizon;
     let rho = p.max_step_rad();
     b[..n].fill(0.0);
-    b[0] = lag_factor(p) * u_start;
+    b[0] = output_weight(p) * u_start;
     for i in 0..n {
         b[n + i] = p.steering_max_rad;
         b[2 * n + i] = p.steering_max_rad;
@@ -872,6 +956,7 @@ mod tests {
             r_ac: 0.01,
             steering_max_rad: 40f64.to_radians(),
             rate_max_radps: 20.0,
+            alignment: Alignment::EndOfSlot,
         }
     }
 
@@ -1016,6 +1101,119 @@ mod tests {
         for k in 0..12 {
             d = lag_response(u[k], d, p.k_delta_per_s, p.dt_s);
             assert!((y[k] - d).abs() < 1e-14);
+        }
+    }
+
+    /// The slot average of the lagged steering under held commands, by integrating the exact
+    /// lag (`plant::kinematic::lag_response`) over `m` sub-steps per slot (midpoint rule):
+    /// independent of the module's closed form `ȳ_k = (1 - b) u_k + b y_{k-1}`.
+    fn integrated_slot_average(p: &QpParams, u0: f64, u: &[f64], m: usize) -> Vec<f64> {
+        let h = p.dt_s / m as f64;
+        let mut y = u0;
+        u.iter()
+            .map(|&uk| {
+                let mut sum = 0.0;
+                for _ in 0..m {
+                    sum += lag_response(uk, y, p.k_delta_per_s, 0.5 * h);
+                    y = lag_response(uk, y, p.k_delta_per_s, h);
+                }
+                sum / m as f64
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_slot_average_is_the_integral_of_the_lag_over_each_slot() {
+        for k_delta in [5.0, 30.0, 200.0] {
+            let p = QpParams {
+                alignment: Alignment::SlotAverage,
+                k_delta_per_s: k_delta,
+                ..params(12)
+            };
+            let qp = StepResponseQp::new(p).unwrap();
+            let u: Vec<f64> = (0..12).map(|k| (k as f64 * 0.7).sin() * 0.2).collect();
+            let mut got = vec![0.0; 12];
+            qp.predicted_response(0.05, &u, &mut got);
+            let want = integrated_slot_average(&p, 0.05, &u, 20_000);
+            for k in 0..12 {
+                // Midpoint rule: error O(h^2 K^2), below 1e-9 here.
+                assert!(
+                    (got[k] - want[k]).abs() < 1e-9,
+                    "K {k_delta} slot {k}: {} vs {}",
+                    got[k],
+                    want[k]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_slot_average_optimum_is_the_closed_form_of_its_cost() {
+        // The unconstrained minimiser of Q |M u + m u0 - û|^2 + R |u|^2, with M, m read off
+        // the integrated slot average by unit inputs (not from the module's G).
+        for n in [4, 8, 20] {
+            let p = QpParams {
+                alignment: Alignment::SlotAverage,
+                ..params(n)
+            };
+            let mut qp = StepResponseQp::new(p).unwrap();
+            let u_ref: Vec<f64> = (0..n).map(|k| 0.05 * (k as f64 * 0.3).cos()).collect();
+            let rep = qp.solve(&u_ref, 0.02, 0.03).unwrap();
+            assert_eq!(rep.status, QpStatus::Solved);
+            let zeros = vec![0.0; n];
+            let m = DVector::from_column_slice(&integrated_slot_average(&p, 1.0, &zeros, 4000));
+            let mut mm = DMatrix::zeros(n, n);
+            for j in 0..n {
+                let mut e = vec![0.0; n];
+                e[j] = 1.0;
+                let col = integrated_slot_average(&p, 0.0, &e, 4000);
+                for k in 0..n {
+                    mm[(k, j)] = col[k];
+                }
+            }
+            let h = mm.transpose() * &mm * p.q_ac + DMatrix::identity(n, n) * p.r_ac;
+            let rhs = mm.transpose() * (DVector::from_column_slice(&u_ref) - m * 0.02) * p.q_ac;
+            let want = h.lu().solve(&rhs).unwrap();
+            assert!(want.iter().all(|v| v.abs() < p.steering_max_rad));
+            for k in 0..n {
+                assert!(
+                    (qp.solution()[k] - want[k]).abs() < 1e-5,
+                    "n={n} k={k}: {} vs {}",
+                    qp.solution()[k],
+                    want[k]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn clarabel_solves_the_slot_average_like_the_fast_path() {
+        // The lifted rows o_k - a o_{k-1} - (1-c) u_k - (c-a) u_{k-1} = 0 against the dense G,
+        // with bounds active (a reference past the steering bound), and after switching the
+        // alignment of a set-up solver with set_params.
+        let p = QpParams {
+            alignment: Alignment::SlotAverage,
+            rate_max_radps: 1.0,
+            ..params(10)
+        };
+        let u_ref: Vec<f64> = (0..10).map(|k| if k < 3 { 0.0 } else { 0.9 }).collect();
+        let mut fast = StepResponseQp::new(p).unwrap();
+        let mut reference = StepResponseQp::reference(p, 1e-10).unwrap();
+        let mut switched = StepResponseQp::reference(params(10), 1e-10).unwrap();
+        switched.set_params(p).unwrap();
+        let rf = fast.solve(&u_ref, 0.1, 0.1).unwrap();
+        assert!(rf.active_bounds > 0, "{rf:?}");
+        for qp in [&mut reference, &mut switched] {
+            let rc = qp.solve(&u_ref, 0.1, 0.1).unwrap();
+            assert_eq!(rc.path, QpPath::Clarabel);
+            for k in 0..10 {
+                assert!(
+                    (qp.solution()[k] - fast.solution()[k]).abs() < 1e-6,
+                    "slot {k}: {} vs {}",
+                    qp.solution()[k],
+                    fast.solution()[k]
+                );
+            }
         }
     }
 
@@ -1226,10 +1424,12 @@ mod tests {
             max_deg in 5.0f64..60.0,
             r_ac in 0.0f64..1.0,
             k in 2.0f64..60.0,
+            slot_average in any::<bool>(),
         ) {
+            let alignment = if slot_average { Alignment::SlotAverage } else { Alignment::EndOfSlot };
             let p = QpParams {
                 horizon: n, dt_s: 0.04, k_delta_per_s: k, q_ac: 5.0, r_ac,
-                steering_max_rad: max_deg.to_radians(), rate_max_radps: rate,
+                steering_max_rad: max_deg.to_radians(), rate_max_radps: rate, alignment,
             };
             let mut qp = StepResponseQp::new(p).unwrap();
             let rep = qp.solve(&u_ref[..n], u_start, u_prev).unwrap();

@@ -1,5 +1,6 @@
 //! The Plan-B QP's fast path (unconstrained solve, then the dual active-set method, issue 14)
-//! against clarabel, and its heap allocations.
+//! against clarabel, and its heap allocations, for both alignments of Eq. (5) (end of slot and
+//! slot average, drawn at random per problem).
 //!
 //! 10,000 seeded random problems, N = 1..64, in batches of ten on one solver (so the warm start
 //! from the previous active set is exercised; half the batches shift the reference by one slot
@@ -10,7 +11,7 @@
 //! Bounds are active in a good share of the problems and inactive in another (both counted
 //! and required).
 
-use guard::step_response_qp::{QpParams, QpPath, QpStatus, StepResponseQp};
+use guard::step_response_qp::{Alignment, QpParams, QpPath, QpStatus, StepResponseQp};
 use nalgebra::{DMatrix, DVector};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -41,6 +42,11 @@ fn random_params(rng: &mut ChaCha8Rng) -> QpParams {
         },
         steering_max_rad: rng.random_range(5.0f64..60.0).to_radians(),
         rate_max_radps: log_uniform(rng, 0.5, 30.0),
+        alignment: if rng.random_bool(0.5) {
+            Alignment::SlotAverage
+        } else {
+            Alignment::EndOfSlot
+        },
     }
 }
 
@@ -86,7 +92,10 @@ fn effective_first_range(p: &QpParams, lo: f64, hi: f64) -> (f64, f64) {
 }
 
 /// Eq. (5) from its definitions: `y = M u + m u_0` with `M[k][j] = r_{k-j+1} - r_{k-j}`,
-/// `m_k = 1 - r_k` (1-based `k`), `r_i = 1 - e^{-K i dt}`.
+/// `m_k = 1 - r_k` (1-based `k`), `r_i = 1 - e^{-K i dt}`. For the slot-average alignment the
+/// compared steering is the mean of the lag over slot `k`, `ȳ_k = (1 - b) u_k + b y_{k-1}` with
+/// `b = (1 - e^{-K dt}) / (K dt)` (the integral of `u_k + (y_{k-1} - u_k) e^{-K t}` over the
+/// slot, divided by `dt`) and `y_0 = u_0`.
 struct Literal {
     n: usize,
     mm: Vec<f64>,
@@ -103,8 +112,30 @@ impl Literal {
                 mm[k * n + j] = r(k - j + 1) - r(k - j);
             }
         }
-        let m = (1..=n).map(|k| 1.0 - r(k)).collect();
-        Self { n, mm, m }
+        let m: Vec<f64> = (1..=n).map(|k| 1.0 - r(k)).collect();
+        if p.alignment == Alignment::EndOfSlot {
+            return Self { n, mm, m };
+        }
+        let kdt = p.k_delta_per_s * p.dt_s;
+        let b = (1.0 - (-kdt).exp()) / kdt;
+        let mut avg = vec![0.0; n * n];
+        let mut m_avg = vec![0.0; n];
+        for k in 0..n {
+            avg[k * n + k] = 1.0 - b;
+            if k == 0 {
+                m_avg[0] = b;
+            } else {
+                m_avg[k] = b * m[k - 1];
+                for j in 0..k {
+                    avg[k * n + j] = b * mm[(k - 1) * n + j];
+                }
+            }
+        }
+        Self {
+            n,
+            mm: avg,
+            m: m_avg,
+        }
     }
 
     /// `∇J(u) = 2 Q Mᵀ (M u + m u_0 - û) + 2 R u`.
@@ -354,6 +385,7 @@ fn fast_path_solves_do_not_allocate() {
             r_ac: 1e-3,
             steering_max_rad: 40f64.to_radians(),
             rate_max_radps: 2.0,
+            alignment: Alignment::EndOfSlot,
         };
         let mut qp = StepResponseQp::new(p).unwrap();
         let refs: Vec<Vec<f64>> = (0..200).map(|_| random_reference(&mut rng, n)).collect();

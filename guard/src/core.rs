@@ -159,6 +159,7 @@ impl ModelConfig {
 /// q_ac = 5.0                     # Eq. (5) tracking weight (authors: 5)
 /// r_ac = 0.001                   # Eq. (5) effort weight (authors: 0)
 /// qp_alignment = "end_of_slot"   # or "slot_average" (guard::step_response_qp, "Alignment")
+/// step_response_qp = true        # false: Plan B without Eq. (5), an ablation only
 /// steering_max_rad = 0.6981      # 40 degrees (authors' bound)
 /// steering_rate_max_radps = 2.0
 /// accel_min_mps2 = -8.0
@@ -209,6 +210,9 @@ pub struct GuardConfig {
     /// Which lagged steering Eq. (5) compares with the rollout (`"end_of_slot"`, the paper's,
     /// or `"slot_average"`; `guard::step_response_qp`, "Alignment").
     pub qp_alignment: Alignment,
+    /// `false`: Plan B without the step-response QP, the rollout's steering forwarded as it is
+    /// (clipped into the bounds): an ablation (`guard sim` mode `no_qp`), not for driving.
+    pub step_response_qp: bool,
     pub steering_max_rad: f64,
     pub steering_rate_max_radps: f64,
     pub accel_min_mps2: f64,
@@ -245,6 +249,7 @@ impl Default for GuardConfig {
             q_ac: 5.0,
             r_ac: 1e-3,
             qp_alignment: Alignment::EndOfSlot,
+            step_response_qp: true,
             steering_max_rad: 40f64.to_radians(),
             steering_rate_max_radps: 2.0,
             accel_min_mps2: -8.0,
@@ -705,7 +710,8 @@ impl GuardCore {
     ) -> Result<Self, ConfigError> {
         cfg.validate()?;
         let planner: Box<dyn Planner> = match cfg.plan {
-            PlanMode::PlanB => Box::new(PlanB::new(cfg.qp_params())?),
+            PlanMode::PlanB if cfg.step_response_qp => Box::new(PlanB::new(cfg.qp_params())?),
+            PlanMode::PlanB => Box::new(PlanB::without_qp(cfg.qp_params())?),
             PlanMode::Passthrough => Box::new(Passthrough),
             PlanMode::PlanA => {
                 return Err(field_err(

@@ -189,6 +189,8 @@ pub trait Planner: Send {
 pub struct PlanB {
     qp: StepResponseQp,
     u_ref: [f64; MAX_HORIZON],
+    /// `false`: the ablation without the QP (`guard.step_response_qp = false`).
+    use_qp: bool,
 }
 
 impl PlanB {
@@ -196,7 +198,51 @@ impl PlanB {
         Ok(Self {
             qp: StepResponseQp::new(params)?,
             u_ref: [0.0; MAX_HORIZON],
+            use_qp: true,
         })
+    }
+
+    /// The ablation without Eq. (5) (`guard sim` mode `no_qp`): the rollout's own steering,
+    /// clipped into the steering and rate bounds slot by slot
+    /// ([`StepResponseQp::feasible_fallback`]), is the plan. The shift and the rollout are
+    /// unchanged, so what this removes is the steering-lag compensation alone.
+    pub fn without_qp(params: QpParams) -> Result<Self, QpError> {
+        Ok(Self {
+            use_qp: false,
+            ..Self::new(params)?
+        })
+    }
+
+    /// The plan from the QP's commands (or the clipped `û`), the rollout's acceleration, and
+    /// the rollout's states as the verified path.
+    fn write_commands(&self, input: &PlanInput<'_>, rollout: &Rollout, out: &mut NominalPlan) {
+        let n = rollout.len();
+        let u = self.qp.solution();
+        let states = rollout.states();
+        let end_kappa = rollout
+            .actions()
+            .last()
+            .map_or(0.0, |a| input.model.curvature_per_m(a.steering_rad));
+        out.set_path(states, end_kappa);
+        let measured_speed = input.measured.speed_mps.abs();
+        for k in 0..n {
+            out.commands[k] = PlanCommand {
+                steering_rad: u[k],
+                accel_mps2: rollout.actions()[k].accel_mps2,
+                speed_mps: states[k].v_mps.max(states[k + 1].v_mps).max(measured_speed),
+            };
+        }
+        out.len = n;
+    }
+}
+
+/// The previous command the rate bound of `u_1` is centred on: the middle of the first slot's
+/// range, or the actual steering when the range is open (start-up).
+fn first_range_mid(lo: f64, hi: f64, u_start: f64) -> f64 {
+    if lo.is_finite() && hi.is_finite() {
+        0.5 * (lo + hi)
+    } else {
+        u_start
     }
 }
 
@@ -228,6 +274,14 @@ impl Planner for PlanB {
         let (lo, hi) = input
             .first_steering_range_rad
             .unwrap_or((f64::NEG_INFINITY, f64::INFINITY));
+        if !self.use_qp {
+            // The ablation: û clipped into the bounds, no QP run (none is reported).
+            self.qp
+                .feasible_fallback(&self.u_ref[..n], first_range_mid(lo, hi, u_start));
+            out.qp = None;
+            self.write_commands(input, rollout, out);
+            return Ok(());
+        }
         let report = match self
             .qp
             .solve_with_first_range(&self.u_ref[..n], u_start, lo, hi)
@@ -236,12 +290,8 @@ impl Planner for PlanB {
             Err(e) => {
                 // Only a length mismatch can get here (n < N after a fault): keep û.
                 tracing::error!(error = %e, "QP not run");
-                let mid = if lo.is_finite() && hi.is_finite() {
-                    0.5 * (lo + hi)
-                } else {
-                    u_start
-                };
-                self.qp.feasible_fallback(&self.u_ref[..n], mid);
+                self.qp
+                    .feasible_fallback(&self.u_ref[..n], first_range_mid(lo, hi, u_start));
                 QpReport {
                     status: QpStatus::Failed,
                     path: QpPath::Fallback,
@@ -262,22 +312,7 @@ impl Planner for PlanB {
                 status: report.status,
             });
         }
-        let u = self.qp.solution();
-        let states = rollout.states();
-        let end_kappa = rollout
-            .actions()
-            .last()
-            .map_or(0.0, |a| input.model.curvature_per_m(a.steering_rad));
-        out.set_path(states, end_kappa);
-        let measured_speed = input.measured.speed_mps.abs();
-        for k in 0..n {
-            out.commands[k] = PlanCommand {
-                steering_rad: u[k],
-                accel_mps2: rollout.actions()[k].accel_mps2,
-                speed_mps: states[k].v_mps.max(states[k + 1].v_mps).max(measured_speed),
-            };
-        }
-        out.len = n;
+        self.write_commands(input, rollout, out);
         Ok(())
     }
 

@@ -14,7 +14,7 @@ pub struct Args {
     /// Scenario file (TOML: the plant's format plus `[policy]` and `[guard]` tables).
     #[arg(long)]
     pub scenario: PathBuf,
-    /// Comma-separated modes: ideal, unguarded, constant, influence, calibrated, no_shift
+    /// Comma-separated modes: ideal, unguarded, constant, influence, calibrated, no_shift, horizon, no_qp
     /// [default: the scenario's `[guard.sim] modes`, else ideal,unguarded,constant,influence,calibrated]
     #[arg(long)]
     pub modes: Option<String>,

@@ -68,6 +68,11 @@ pub enum Mode {
     /// The guard with a constant bound equal to the horizon length `N dt` (the other baseline
     /// the paper names for Experiment A, Su 2013). Not run by default.
     Horizon,
+    /// The ablation without the step-response QP (`guard.step_response_qp = false`): INFLUENCE,
+    /// the shift and the rollout as in `influence`, the rollout's steering forwarded as it is
+    /// (clipped into the bounds): how much of the result is the steering-lag compensation. Not
+    /// run by default.
+    NoQp,
 }
 
 impl Mode {
@@ -80,7 +85,7 @@ impl Mode {
         Mode::Calibrated,
     ];
 
-    pub const ALL: [Mode; 7] = [
+    pub const ALL: [Mode; 8] = [
         Mode::Ideal,
         Mode::Unguarded,
         Mode::Constant,
@@ -88,6 +93,7 @@ impl Mode {
         Mode::Calibrated,
         Mode::NoShift,
         Mode::Horizon,
+        Mode::NoQp,
     ];
 
     pub fn name(self) -> &'static str {
@@ -99,6 +105,7 @@ impl Mode {
             Mode::Calibrated => "calibrated",
             Mode::NoShift => "no_shift",
             Mode::Horizon => "horizon",
+            Mode::NoQp => "no_qp",
         }
     }
 
@@ -108,7 +115,7 @@ impl Mode {
     }
 
     /// Parses `ideal`, `unguarded`, `constant`, `influence`, `calibrated`, `no_shift`,
-    /// `horizon`.
+    /// `horizon`, `no_qp`.
     pub fn parse(s: &str) -> Result<Mode, SimError> {
         let s = s.trim();
         Mode::ALL
@@ -412,6 +419,7 @@ impl SimSetup {
             Mode::Calibrated,
             Mode::NoShift,
             Mode::Horizon,
+            Mode::NoQp,
         ] {
             self.guard_config(m)?;
         }
@@ -521,7 +529,7 @@ impl SimSetup {
         match mode {
             Mode::Ideal | Mode::Unguarded => None,
             Mode::Constant => Some(format!("constant:{}", self.constant_bound_s)),
-            Mode::Influence => Some(self.settings.influence.clone()),
+            Mode::Influence | Mode::NoQp => Some(self.settings.influence.clone()),
             Mode::Calibrated => Some(self.settings.calibrated.clone()),
             Mode::NoShift => Some("none".into()),
             Mode::Horizon => Some(format!(
@@ -542,6 +550,9 @@ impl SimSetup {
         cfg.delay = self
             .delay_spec(mode)
             .ok_or_else(|| field("modes", format!("mode {mode} runs without the guard")))?;
+        if mode == Mode::NoQp {
+            cfg.step_response_qp = false;
+        }
         cfg.validate()?;
         Ok(cfg)
     }

@@ -33,6 +33,7 @@ pub fn mode_color(m: Mode) -> RGBColor {
         Mode::Calibrated => RGBColor(44, 160, 44),
         Mode::NoShift => RGBColor(148, 103, 189),
         Mode::Horizon => RGBColor(140, 86, 75),
+        Mode::NoQp => RGBColor(227, 119, 194),
     }
 }
 

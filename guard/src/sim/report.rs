@@ -176,6 +176,7 @@ pub fn mode_label(m: Mode) -> &'static str {
         Mode::Calibrated => "guard, calibrated INFLUENCE (5 %)",
         Mode::NoShift => "guard, Plan-B QP without the shift",
         Mode::Horizon => "guard, constant bound of the horizon length",
+        Mode::NoQp => "guard, INFLUENCE without the Plan-B QP",
     }
 }
 

@@ -85,7 +85,10 @@ use serde::{Deserialize, Serialize};
 use crate::clock::{diff_s, secs_to_ns, Clock};
 use crate::envelope::{Envelope, EnvelopeCommand, EnvelopeLimits};
 use crate::estimators::{from_spec, DelayEstimator, EstimateError};
-use crate::minimum_risk::{MinimumRiskConfig, MinimumRiskPlanner, Strategy, VerifiedPath};
+use crate::minimum_risk::{
+    Continuation, MinimumRiskConfig, MinimumRiskPlanner, Strategy, VerifiedPath,
+};
+use crate::plan_a::reference::ReferencePath;
 use crate::plan_buffer::{PlanBuffer, PlanCommand, SlotFeedback};
 use crate::planner::{NominalPlan, Passthrough, PlanB, PlanInput, Planner, PolicyUse, SlotTiming};
 use crate::policy::{Plausibility, Policy, PolicyAnswer};
@@ -196,6 +199,10 @@ impl ModelConfig {
 /// friction_margin = 0.9          # share of the friction circle used
 /// lookahead_s = 0.4              # pure-pursuit preview time
 /// min_lookahead_m = 4.0          # shortest preview
+/// # map_csv = "track.csv"        # a map to follow after the verified path (x_m,y_m per line)
+/// map_closed = true              # map_csv is a loop
+/// # map_track = "modena_2019"    # or a bundled track's centre line as the map
+/// map_max_offset_m = 10.0        # the map is used only this close to the verified path's end
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -291,6 +298,8 @@ pub enum ConfigError {
     Range(#[from] crate::ranges::RangeError),
     #[error("{0}")]
     PlanA(String),
+    #[error("guard config: {0}")]
+    Map(#[from] crate::minimum_risk::MapError),
 }
 
 fn field_err(field: &'static str, value: impl ToString, why: &'static str) -> ConfigError {
@@ -391,6 +400,7 @@ impl GuardConfig {
                 ("minimum_risk.friction_margin", mr.friction_margin),
                 ("minimum_risk.lookahead_s", mr.lookahead_s),
                 ("minimum_risk.min_lookahead_m", mr.min_lookahead_m),
+                ("minimum_risk.map_max_offset_m", mr.map_max_offset_m),
             ],
         )?;
         let brake_key = if self.mrm_decel_mps2.is_some() {
@@ -433,6 +443,7 @@ impl GuardConfig {
                 "must not exceed plausibility.max_abs_steering_rad",
             ));
         }
+        mr.check_map_keys()?;
         build_estimator(&self.delay)?;
         self.qp_params().validate()?;
         if self.plan == PlanMode::PlanA {
@@ -743,6 +754,11 @@ impl GuardCore {
         let mut cfg = cfg;
         cfg.resolve_aliases();
         let estimator = build_estimator(&cfg.delay)?;
+        let mut mrm = MinimumRiskPlanner::new();
+        mrm.set_map(
+            cfg.minimum_risk.load_map()?.map(Arc::new),
+            cfg.minimum_risk.map_max_offset_m,
+        );
         let dt_ns = secs_to_ns(cfg.dt_s);
         let history_ns = secs_to_ns(cfg.buffer_history_s);
         // Each plan leaves at most one cut slot behind; plans come at most once per cycle.
@@ -772,7 +788,7 @@ impl GuardCore {
             candidate_path: (0, VerifiedPath::default()),
             verified_path: VerifiedPath::default(),
             path_changed: false,
-            mrm: MinimumRiskPlanner::new(),
+            mrm,
             last_good: None,
             cycle_id: 0,
             prev_tc_s: f64::NAN,
@@ -782,6 +798,25 @@ impl GuardCore {
 
     pub fn config(&self) -> &GuardConfig {
         &self.cfg
+    }
+
+    /// Replaces the minimum-risk manoeuvre's map (`minimum_risk.map_csv` or `map_track` load
+    /// one at construction; `guard sim` gives the scenario's track centre line this way).
+    /// `None`: no map, the verified path's arc.
+    pub fn set_minimum_risk_map(&mut self, map: Option<Arc<ReferencePath>>) {
+        self.mrm
+            .set_map(map, self.cfg.minimum_risk.map_max_offset_m);
+        self.path_changed = true;
+    }
+
+    /// The minimum-risk manoeuvre's map, if any.
+    pub fn minimum_risk_map(&self) -> Option<&Arc<ReferencePath>> {
+        self.mrm.map()
+    }
+
+    /// How the minimum-risk path set last goes on after the verified path (diagnostics).
+    pub fn minimum_risk_continuation(&self) -> crate::minimum_risk::Continuation {
+        self.mrm.continuation()
     }
 
     /// The buffer shared with the pre-compensator.
@@ -1386,8 +1421,11 @@ impl GuardCore {
         state: Option<&VehicleState>,
         t0: u64,
     ) {
-        let mr = self.cfg.minimum_risk;
-        if mr.strategy != Strategy::FollowPath || self.verified_path.is_empty() {
+        if self.cfg.minimum_risk.strategy != Strategy::FollowPath {
+            return;
+        }
+        // Without a verified path, a map alone will do (from where the car is).
+        if self.verified_path.is_empty() && self.mrm.map().is_none() {
             return;
         }
         let Some(st) = state.copied().or(self.last_good) else {
@@ -1398,12 +1436,27 @@ impl GuardCore {
         {
             return;
         }
+        if self.verified_path.is_empty() && !self.mrm.has_path() {
+            // The map from the car's pose: a path of one pose.
+            let here = kinematic_from_state(&st);
+            self.verified_path.set(&[here], 0.0);
+            self.path_changed = true;
+        }
         if self.path_changed {
             self.mrm.set_path(
                 &self.verified_path,
                 crate::minimum_risk::PATH_CAPACITY as f64 * crate::minimum_risk::PATH_SPACING_M,
+                &self.cfg.minimum_risk,
             );
             self.path_changed = false;
+            match self.mrm.continuation() {
+                Continuation::MapTooFar { offset_m } => tracing::warn!(
+                    offset_m,
+                    max_offset_m = self.cfg.minimum_risk.map_max_offset_m,
+                    "minimum risk: the verified path ends off the map, following its arc"
+                ),
+                c => tracing::debug!(continuation = ?c, "minimum-risk path set"),
+            }
         }
         let first_slot_ns = t0.saturating_add(secs_to_ns(pending.tc_estimate_s));
         let x0 = {
@@ -1423,7 +1476,7 @@ impl GuardCore {
             s.state
         };
         let n = self.mrm.plan(
-            &mr,
+            &self.cfg.minimum_risk,
             &self.model,
             &x0,
             st.speed_mps * st.yaw_rate_radps,
@@ -1808,6 +1861,65 @@ mod tests {
             "{}",
             l.max_prediction_error_m
         );
+    }
+
+    #[test]
+    fn a_minimum_risk_map_is_checked_naming_its_key_and_loaded_by_the_core() {
+        let e = GuardConfig::from_toml_str("[minimum_risk]\nmap_track = \"nope\"").unwrap_err();
+        assert!(e.to_string().contains("minimum_risk.map_track"), "{e}");
+        let e = GuardConfig::from_toml_str("[minimum_risk]\nmap_max_offset_m = 0").unwrap_err();
+        assert!(
+            e.to_string().contains("minimum_risk.map_max_offset_m"),
+            "{e}"
+        );
+        // The file is read when the core is built.
+        let c = GuardConfig::from_toml_str("[minimum_risk]\nmap_csv = \"/nonexistent/map.csv\"")
+            .unwrap();
+        let e = GuardCore::new(c, Box::new(InProcess::new("lk", lane_keep)), None).unwrap_err();
+        assert!(e.to_string().contains("minimum_risk.map_csv"), "{e}");
+        let c =
+            GuardConfig::from_toml_str("[minimum_risk]\nmap_track = \"speedway_oval\"").unwrap();
+        let core = core_with(c, Box::new(InProcess::new("lk", lane_keep)));
+        assert!(core.minimum_risk_map().is_some_and(|m| m.is_closed()));
+    }
+
+    #[test]
+    fn with_a_map_the_manoeuvre_needs_no_verified_path() {
+        // The policy is dead from the first cycle: no plan was ever verified. Without a map
+        // nothing is written (the buffer's own braking, steering held); with one (a straight
+        // along y = 0) the manoeuvre follows it from where the car is, 1 m beside it.
+        let dead = || {
+            Box::new(ScriptedPolicy::new("lk", lane_keep).during(
+                0,
+                u64::MAX,
+                Behaviour::Fault(PolicyFault::Dead),
+            ))
+        };
+        let mut l = Loop::new(core_with(cfg("constant:0.01"), dead()), 1.0);
+        l.run(400, &mut |_| 10 * MS);
+        assert!(l.reports.iter().all(|r| r.slots_written == 0));
+        let mut core = core_with(cfg("constant:0.01"), dead());
+        let map = crate::minimum_risk::map_from_points(
+            &[(-100.0, 0.0), (2000.0, 0.0)],
+            false,
+            "test",
+            "line",
+        )
+        .unwrap();
+        core.set_minimum_risk_map(Some(Arc::new(map)));
+        let mut l = Loop::new(core, 1.0);
+        l.run(8000, &mut |_| 10 * MS);
+        assert!(l.reports.iter().all(|r| r.mode == GuardMode::MinimumRisk));
+        assert!(l.reports.iter().all(|r| r.slots_written == MAX_HORIZON));
+        assert!(matches!(
+            l.core.minimum_risk_continuation(),
+            Continuation::Map { offset_m } if (offset_m - 1.0).abs() < 0.05
+        ));
+        // 20 m/s at 8 m/s^2: stopped after 2.5 s, 25 m on; the 1 m offset fades over 99 m
+        // (MAP_BLEND_CURVATURE_PER_M), to 0.85 m 25 m on.
+        assert_eq!(l.plant.v_mps, 0.0);
+        assert!((l.plant.y_m - 0.85).abs() < 0.1, "y = {}", l.plant.y_m);
+        assert!((l.plant.x_m - 25.0).abs() < 3.0, "x = {}", l.plant.x_m);
     }
 
     #[test]

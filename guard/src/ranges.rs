@@ -51,6 +51,7 @@ pub const GUARD: &[Param] = &[
     real("minimum_risk.friction_margin", Range::above(0.0, 1.0)),
     real("minimum_risk.lookahead_s", Range::closed(0.0, 5.0)),
     real("minimum_risk.min_lookahead_m", Range::closed(0.5, 100.0)),
+    real("minimum_risk.map_max_offset_m", Range::above(0.0, 100.0)),
     real("query_deadline_s", Range::above(0.0, 1.0)),
     real("cycle_deadline_s", Range::above(0.0, 1.0)),
     real("stale_state_s", Range::above(0.0, 10.0)),

@@ -34,6 +34,14 @@ pub struct Args {
     /// scenario derives it from the vehicle), e.g. 4 for the pre-issue-9 default.
     #[arg(long)]
     pub safe_brake_mps2: Option<f64>,
+    /// Run only these kills (comma-separated indices i of (i + 1/2) T / n, from 0), e.g. 34 for
+    /// the kill at 42.45 s of a 50-kill sweep over the 61.5 s oval lap.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Option<Vec<usize>>,
+    /// Give the minimum-risk manoeuvre each track's centre line as its map (`[guard.sim]
+    /// minimum_risk_track_map = true`): after the verified path it follows the track.
+    #[arg(long)]
+    pub map: bool,
     /// Print one JSON object (every kill) instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -79,14 +87,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         strategies,
         mode,
         safe_brake_mps2: args.safe_brake_mps2,
+        map: args.map,
+        only: args.only,
     };
     let rep = run_killsweep(&sweep).context("kill sweep")?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&rep)?);
     } else {
         println!(
-            "kill sweep: scenario {}, mode {}, {} kills per lap",
-            rep.scenario, rep.mode, args.kills
+            "kill sweep: scenario {}, mode {}, {} kills per lap, minimum-risk map: {}",
+            rep.scenario,
+            rep.mode,
+            args.kills,
+            if rep.map {
+                "the track's centre line"
+            } else {
+                "none"
+            }
         );
         print!("{}", rep.table());
         for r in rep.failures() {

@@ -24,6 +24,7 @@
 //! mismatch axis). Unknown keys are errors that name the key.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use plant::compute_delay::{DelayModel, DelayModelError};
 use plant::scenario::{Scenario, ScenarioError};
@@ -41,7 +42,6 @@ use crate::planning::frenet_reference::{
     FrenetReference, FrenetReferenceSpec, FrenetStats, LeadFeed,
 };
 use crate::world::WorldSpec;
-use std::sync::Arc;
 
 /// One way of driving the scenario.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -197,6 +197,10 @@ pub struct SimSettings {
     /// Plan A: the plant times, s, at whose first cycle the IRIS region is kept for the
     /// paths plot (the paper's Fig. 5 yellow regions). Default: none.
     pub iris_at_s: Vec<f64>,
+    /// The minimum-risk manoeuvre's map is the scenario's track centre line (`guard::minimum_risk`:
+    /// after the verified path the car follows the track, not the arc). Instead of
+    /// `[guard.minimum_risk] map_csv` / `map_track`, which name a fixed map.
+    pub minimum_risk_track_map: bool,
 }
 
 impl Default for SimSettings {
@@ -216,6 +220,7 @@ impl Default for SimSettings {
             guard_compute_model: GuardComputeModel::default(),
             frenet: None,
             iris_at_s: Vec::new(),
+            minimum_risk_track_map: false,
         }
     }
 }
@@ -306,6 +311,10 @@ pub struct SimSetup {
     pub faults: Vec<super::fault::InjectedFault>,
     /// The scenario's `[world]`: obstacles and a scripted lead vehicle (none by default).
     pub world: Option<WorldSpec>,
+    /// The minimum-risk manoeuvre's map when it is the track's (`[guard.sim]
+    /// minimum_risk_track_map`, [`SimSetup::use_track_map`]); a map of `[guard.minimum_risk]`
+    /// is loaded by each run's core instead.
+    pub track_map: Option<Arc<ReferencePath>>,
 }
 
 /// A Plan-A planner for one run and the handles the harness feeds it through.
@@ -366,7 +375,12 @@ impl SimSetup {
             warnings,
             faults: Vec::new(),
             world,
+            track_map: None,
         };
+        let mut setup = setup;
+        if setup.settings.minimum_risk_track_map {
+            setup.use_track_map()?;
+        }
         // A bound derived from a trace in the wrong unit fails its range: say why.
         setup.validate().map_err(|e| match setup.warnings.first() {
             Some(w) => SimError::Field {
@@ -376,6 +390,24 @@ impl SimSetup {
             None => e,
         })?;
         Ok(setup)
+    }
+
+    /// Makes the scenario's track centre line the minimum-risk manoeuvre's map (as `[guard.sim]
+    /// minimum_risk_track_map = true`). An error if `[guard.minimum_risk]` names a map too.
+    pub fn use_track_map(&mut self) -> Result<(), SimError> {
+        let mr = &self.guard.minimum_risk;
+        if mr.map_csv.is_some() || mr.map_track.is_some() {
+            return Err(field(
+                "guard.sim.minimum_risk_track_map",
+                "[guard.minimum_risk] names a map too (map_csv or map_track): give one map",
+            ));
+        }
+        let map =
+            crate::minimum_risk::map_from_track(&self.track, "guard.sim.minimum_risk_track_map")
+                .map_err(|e| field("guard.sim.minimum_risk_track_map", e.to_string()))?;
+        self.settings.minimum_risk_track_map = true;
+        self.track_map = Some(Arc::new(map));
+        Ok(())
     }
 
     /// Loads and resolves a scenario file.
@@ -612,6 +644,12 @@ pub fn guard_config(
         cfg = toml::Value::Table(merged)
             .try_into()
             .map_err(|e: toml::de::Error| ConfigError::Toml(e))?;
+    }
+    // A map file is relative to the scenario's directory.
+    if let (Some(p), Some(dir)) = (&cfg.minimum_risk.map_csv, &sc.base_dir) {
+        if p.is_relative() {
+            cfg.minimum_risk.map_csv = Some(dir.join(p));
+        }
     }
     // Set per mode.
     cfg.delay = "none".into();

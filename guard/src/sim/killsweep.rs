@@ -31,6 +31,12 @@ pub struct KillSweep {
     pub mode: Mode,
     /// `minimum_risk.safe_brake_mps2` for every run (`None`: the scenario's).
     pub safe_brake_mps2: Option<f64>,
+    /// Give the manoeuvre each track's centre line as its map (`[guard.sim]
+    /// minimum_risk_track_map`; `false`: the scenario's own setting).
+    pub map: bool,
+    /// Run only these kills of the lap's `kills` (indices `i` of `(i + 1/2) T / kills`; `None`:
+    /// all), e.g. a CI subset that keeps the kill times of the full sweep.
+    pub only: Option<Vec<usize>>,
 }
 
 /// One kill.
@@ -71,6 +77,8 @@ pub struct KillSweepReport {
     pub mode: Mode,
     /// The override of `minimum_risk.safe_brake_mps2`, if any.
     pub safe_brake_mps2: Option<f64>,
+    /// Whether the manoeuvre had the track's centre line as its map.
+    pub map: bool,
     pub rows: Vec<KillRow>,
     pub runs: Vec<KillRun>,
 }
@@ -82,11 +90,15 @@ fn strategy_name(s: Strategy) -> &'static str {
     }
 }
 
-fn setup_for(sc: &Scenario, track: &str) -> Result<SimSetup, SimError> {
+fn setup_for(sc: &Scenario, track: &str, map: bool) -> Result<SimSetup, SimError> {
     let mut sc = sc.clone();
     sc.track.builtin = Some(track.to_string());
     sc.track.path = None;
-    SimSetup::from_scenario(sc)
+    let mut s = SimSetup::from_scenario(sc)?;
+    if map {
+        s.use_track_map()?;
+    }
+    Ok(s)
 }
 
 /// One fault-free lap: its time, s.
@@ -117,15 +129,24 @@ pub fn run_killsweep(k: &KillSweep) -> Result<KillSweepReport, SimError> {
         .tracks
         .par_iter()
         .map(|t| {
-            let s = setup_for(&k.scenario, t)?;
+            let s = setup_for(&k.scenario, t, k.map)?;
             let lap = lap_time_s(&s, k.mode)?;
             Ok((t.clone(), s, lap))
         })
         .collect::<Result<_, SimError>>()?;
+    if let Some(i) = k.only.iter().flatten().find(|&&i| i >= k.kills) {
+        return Err(SimError::Field {
+            field: "only".into(),
+            reason: format!(
+                "kill {i} is not one of the {} kills (0..{})",
+                k.kills, k.kills
+            ),
+        });
+    }
     let mut jobs = Vec::new();
     for (ti, (_, _, lap)) in setups.iter().enumerate() {
         for &st in &k.strategies {
-            for i in 0..k.kills {
+            for i in (0..k.kills).filter(|i| k.only.as_ref().is_none_or(|o| o.contains(i))) {
                 jobs.push((ti, st, (i as f64 + 0.5) * lap / k.kills as f64));
             }
         }
@@ -204,6 +225,7 @@ pub fn run_killsweep(k: &KillSweep) -> Result<KillSweepReport, SimError> {
             .unwrap_or_else(|| "<unnamed>".into()),
         mode: k.mode,
         safe_brake_mps2: k.safe_brake_mps2,
+        map: setups.iter().any(|(_, s, _)| s.track_map.is_some()),
         rows,
         runs,
     })

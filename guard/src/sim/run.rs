@@ -396,7 +396,7 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
             inner: MlpPolicy::new("policy_example", (*policy).clone()),
             fault: policy_fault.clone(),
         });
-        let (core, tube) = if cfg.plan == PlanMode::PlanA {
+        let (mut core, tube) = if cfg.plan == PlanMode::PlanA {
             let parts = setup.plan_a_planner(&cfg)?;
             let tube = Box::new(parts.planner.table().clone());
             lead_feed = parts.lead_feed;
@@ -408,6 +408,9 @@ pub fn run_mode(setup: &SimSetup, mode: Mode, keep: Keep) -> Result<ModeRun, Sim
         } else {
             (GuardCore::new(cfg, primary, None)?, None)
         };
+        if let Some(map) = &setup.track_map {
+            core.set_minimum_risk_map(Some(map.clone()));
+        }
         let pre = core.precompensator(no_sink as fn(&ActuatorCommand) -> Result<(), SinkError>);
         Driver::Guard {
             core: Box::new(core),

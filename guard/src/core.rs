@@ -82,6 +82,7 @@ use ipc_schema::{CommandSource, GuardMode, GuardTelemetry, VehicleState};
 use plant::kinematic::{KinematicParams, KinematicState};
 use serde::{Deserialize, Serialize};
 
+use crate::answer_time::{derive, AdaptiveDeadlineConfig, AnswerTime, EffectiveDeadlines};
 use crate::clock::{diff_s, secs_to_ns, Clock};
 use crate::envelope::{Envelope, EnvelopeCommand, EnvelopeLimits};
 use crate::estimators::{from_spec, DelayEstimator, EstimateError};
@@ -91,7 +92,7 @@ use crate::planner::{NominalPlan, Passthrough, PlanB, PlanInput, Planner, Policy
 use crate::policy::{Plausibility, Policy, PolicyAnswer};
 use crate::precompensator::{CommandSink, Precompensator, SharedPlan};
 use crate::rollout::{
-    kinematic_from_state, query_checked, Deadlines, Rollout, RolloutSpec, MAX_HORIZON,
+    kinematic_from_state, query_observed, Deadlines, Rollout, RolloutSpec, MAX_HORIZON,
 };
 use crate::shift::shift_state;
 use crate::state_check::{StateCheck, StateCheckConfig, StateCheckCounters};
@@ -166,8 +167,8 @@ impl ModelConfig {
 /// accel_max_mps2 = 4.0
 /// friction_mu = 1.0              # envelope: |delta| <= atan(mu g L / (C_r v^2)) + U_lim
 /// understeer_at_limit_rad = 0.0  # U_lim, the vehicle's understeer angle at mu g (guard::envelope)
-/// query_deadline_s = 0.005       # per policy query
-/// cycle_deadline_s = 0.03        # per cycle (all queries)
+/// query_deadline_s = 0.005       # per policy query (a hard limit: see [adaptive_deadlines])
+/// cycle_deadline_s = 0.03        # per cycle (all queries; a hard limit too)
 /// stale_state_s = 0.1            # a state older than this is stale
 /// healthy_cycles_to_recover = 5  # K healthy primary cycles before switching back
 /// shift_substep_s = 0.001        # integration sub-step of the shift
@@ -188,6 +189,13 @@ impl ModelConfig {
 /// position_tolerance_m = 1.0
 /// speed_tolerance_mps = 1.0
 /// yaw_tolerance_rad = 0.2
+/// [adaptive_deadlines]           # deadlines from each policy's answer time (guard::answer_time)
+/// enabled = true
+/// estimator = "window_max:2000"  # on the query round trips
+/// multiplier = 3.0               # query deadline = k x the learned bound ...
+/// query_floor_s = 0.01           # ... at least this, at most query_deadline_s
+/// cycle_margin_s = 0.01          # cycle deadline = N b + query deadline + this, at most cycle_deadline_s
+/// warmup_queries = 100           # round trips before the bound is used
 /// [minimum_risk]                 # the manoeuvre without a policy (guard::minimum_risk)
 /// strategy = "follow_path"       # or "hold_steering" (pre-issue-9, for comparison only)
 /// safe_brake_mps2 = 8.0          # braking on a straight (old key: mrm_decel_mps2; the live file derives it)
@@ -224,8 +232,12 @@ pub struct GuardConfig {
     /// The old name of `minimum_risk.safe_brake_mps2` (still read; giving both is an error).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mrm_decel_mps2: Option<f64>,
+    /// Per query: the hard limit of the effective deadline ([`crate::answer_time`]).
     pub query_deadline_s: f64,
+    /// Per cycle: the hard limit of the effective deadline.
     pub cycle_deadline_s: f64,
+    /// Deadlines derived from each policy's measured answer time ([`crate::answer_time`]).
+    pub adaptive_deadlines: AdaptiveDeadlineConfig,
     pub stale_state_s: f64,
     pub healthy_cycles_to_recover: u32,
     pub shift_substep_s: f64,
@@ -259,6 +271,7 @@ impl Default for GuardConfig {
             mrm_decel_mps2: None,
             query_deadline_s: 0.005,
             cycle_deadline_s: 0.03,
+            adaptive_deadlines: AdaptiveDeadlineConfig::default(),
             stale_state_s: 0.1,
             healthy_cycles_to_recover: 5,
             shift_substep_s: 0.001,
@@ -362,6 +375,22 @@ impl GuardConfig {
                 ("cycle_deadline_s", self.cycle_deadline_s),
                 ("stale_state_s", self.stale_state_s),
                 (
+                    "adaptive_deadlines.multiplier",
+                    self.adaptive_deadlines.multiplier,
+                ),
+                (
+                    "adaptive_deadlines.query_floor_s",
+                    self.adaptive_deadlines.query_floor_s,
+                ),
+                (
+                    "adaptive_deadlines.cycle_margin_s",
+                    self.adaptive_deadlines.cycle_margin_s,
+                ),
+                (
+                    "adaptive_deadlines.warmup_queries",
+                    f64::from(self.adaptive_deadlines.warmup_queries),
+                ),
+                (
                     "healthy_cycles_to_recover",
                     f64::from(self.healthy_cycles_to_recover),
                 ),
@@ -434,6 +463,14 @@ impl GuardConfig {
             ));
         }
         build_estimator(&self.delay)?;
+        AnswerTime::new(&self.adaptive_deadlines).map_err(|e| ConfigError::Field {
+            field: "adaptive_deadlines.estimator",
+            value: self.adaptive_deadlines.estimator.clone(),
+            why: match e {
+                EstimateError::Spec { .. } => "is not an estimator spec (see guard::estimators)",
+                _ => "has a parameter out of range (see guard::estimators)",
+            },
+        })?;
         self.qp_params().validate()?;
         if self.plan == PlanMode::PlanA {
             self.plan_a
@@ -667,6 +704,9 @@ pub struct GuardCore {
     nominal: Box<NominalPlan>,
     rollout: Rollout,
     backup_rollout: Rollout,
+    /// The primary's and the backup's query round-trip bounds ([`crate::answer_time`]).
+    primary_time: AnswerTime,
+    backup_time: AnswerTime,
     watchdog: Watchdog,
     state_check: StateCheck,
     shared: Arc<SharedPlan>,
@@ -743,6 +783,16 @@ impl GuardCore {
         let mut cfg = cfg;
         cfg.resolve_aliases();
         let estimator = build_estimator(&cfg.delay)?;
+        let answer_time = || {
+            AnswerTime::new(&cfg.adaptive_deadlines).map_err(|_| {
+                field_err(
+                    "adaptive_deadlines.estimator",
+                    &cfg.adaptive_deadlines.estimator,
+                    "is not an estimator spec",
+                )
+            })
+        };
+        let (primary_time, backup_time) = (answer_time()?, answer_time()?);
         let dt_ns = secs_to_ns(cfg.dt_s);
         let history_ns = secs_to_ns(cfg.buffer_history_s);
         // Each plan leaves at most one cut slot behind; plans come at most once per cycle.
@@ -768,6 +818,8 @@ impl GuardCore {
             nominal: Box::default(),
             rollout: Rollout::default(),
             backup_rollout: Rollout::default(),
+            primary_time,
+            backup_time,
             shared,
             candidate_path: (0, VerifiedPath::default()),
             verified_path: VerifiedPath::default(),
@@ -847,6 +899,7 @@ impl GuardCore {
 
     /// A snapshot for the control plane's `GetStatus`.
     pub fn status(&self) -> ipc_schema::GuardStatus {
+        let d = self.primary_deadlines();
         ipc_schema::GuardStatus {
             active_policy: self.primary.name().to_string(),
             backup_policy: self.backup_name().map(str::to_string),
@@ -857,6 +910,9 @@ impl GuardCore {
             clamped_commands: self.counters.plan_clamps + self.shared.stats().clamped,
             tc_estimate_s: self.tc_bound_s(),
             estimator: self.cfg.delay.clone(),
+            query_deadline_s: d.query_s,
+            cycle_deadline_s: d.cycle_s,
+            answer_bound_s: d.bound_s.unwrap_or(f64::NAN),
         }
     }
 
@@ -865,17 +921,92 @@ impl GuardCore {
     /// needs `K` healthy cycles of the new primary. Check a candidate first with
     /// [`GuardCore::check_policy`].
     pub fn replace_primary(&mut self, policy: Box<dyn Policy>) -> Box<dyn Policy> {
+        let fresh = self.new_answer_time();
+        self.replace_primary_timed(policy, fresh)
+    }
+
+    /// [`GuardCore::replace_primary`] with the round trips its health probes measured
+    /// ([`GuardCore::check_policy_timed`]): the new primary's deadlines start from them.
+    pub fn replace_primary_timed(
+        &mut self,
+        policy: Box<dyn Policy>,
+        time: AnswerTime,
+    ) -> Box<dyn Policy> {
         tracing::info!(
             from = self.primary.name(),
             to = policy.name(),
             "primary policy replaced"
         );
+        self.primary_time = time;
         std::mem::replace(&mut self.primary, policy)
     }
 
     /// Sets or clears the backup policy; returns the old one.
     pub fn set_backup(&mut self, backup: Option<Box<dyn Policy>>) -> Option<Box<dyn Policy>> {
+        let fresh = self.new_answer_time();
+        self.set_backup_timed(backup, fresh)
+    }
+
+    /// [`GuardCore::set_backup`] with the round trips its health probes measured.
+    pub fn set_backup_timed(
+        &mut self,
+        backup: Option<Box<dyn Policy>>,
+        time: AnswerTime,
+    ) -> Option<Box<dyn Policy>> {
+        self.backup_time = time;
         std::mem::replace(&mut self.backup, backup)
+    }
+
+    /// A fresh round-trip tracker with this core's settings (for a swap candidate's probes).
+    pub fn new_answer_time(&self) -> AnswerTime {
+        // The spec was validated with the configuration.
+        AnswerTime::new(&self.cfg.adaptive_deadlines).unwrap_or_else(|_| {
+            AnswerTime::new(&AdaptiveDeadlineConfig::default()).expect("the default spec parses")
+        })
+    }
+
+    /// The primary's round-trip tracker.
+    pub fn primary_answer_time(&self) -> &AnswerTime {
+        &self.primary_time
+    }
+
+    /// The backup's round-trip tracker (meaningless without a backup).
+    pub fn backup_answer_time(&self) -> &AnswerTime {
+        &self.backup_time
+    }
+
+    /// The deadlines in force for the primary's queries ([`crate::answer_time`]).
+    pub fn primary_deadlines(&self) -> EffectiveDeadlines {
+        self.deadlines_for(&self.primary_time)
+    }
+
+    /// The deadlines in force for the backup's queries (its cycle deadline includes the
+    /// primary's part: it is queried after the primary in the same cycle).
+    pub fn backup_deadlines(&self) -> EffectiveDeadlines {
+        let p = self.primary_deadlines();
+        let mut b = self.deadlines_for(&self.backup_time);
+        if p.bound_s.is_some() && b.bound_s.is_some() {
+            b.cycle_s =
+                (p.policy_part_s + b.policy_part_s + self.cfg.adaptive_deadlines.cycle_margin_s)
+                    .min(self.cfg.cycle_deadline_s);
+        } else {
+            b.cycle_s = self.cfg.cycle_deadline_s;
+        }
+        b
+    }
+
+    fn deadlines_for(&self, t: &AnswerTime) -> EffectiveDeadlines {
+        let horizon = match self.planner.policy_use() {
+            PolicyUse::Rollout => self.cfg.horizon,
+            _ => 1,
+        };
+        derive(
+            &self.cfg.adaptive_deadlines,
+            t.bound_s(),
+            horizon,
+            self.cfg.query_deadline_s,
+            self.cfg.cycle_deadline_s,
+        )
     }
 
     /// Health check of a policy (e.g. a swap candidate): one query on `state` with this
@@ -885,6 +1016,20 @@ impl GuardCore {
         policy: &mut dyn Policy,
         state: &VehicleState,
         clock: &dyn Clock,
+    ) -> Result<PolicyAnswer, Fault> {
+        let mut scratch = self.new_answer_time();
+        self.check_policy_timed(policy, state, clock, &mut scratch)
+    }
+
+    /// [`GuardCore::check_policy`], its round trip into `time` (a candidate's tracker, handed
+    /// to [`GuardCore::replace_primary_timed`] when it is activated). The check uses the
+    /// configured (hard) deadlines: a candidate has no bound yet.
+    pub fn check_policy_timed(
+        &self,
+        policy: &mut dyn Policy,
+        state: &VehicleState,
+        clock: &dyn Clock,
+        time: &mut AnswerTime,
     ) -> Result<PolicyAnswer, Fault> {
         if !state.is_finite() {
             return Err(Fault::InvalidState);
@@ -903,7 +1048,14 @@ impl GuardCore {
             },
             cycle_id: self.cycle_id,
         };
-        query_checked(policy, self.cycle_id, state, &spec, clock)
+        query_observed(
+            policy,
+            self.cycle_id,
+            state,
+            &spec,
+            clock,
+            &mut |ns, out| time.observe_ns(ns, out),
+        )
     }
 
     /// Changes the Eq. (5) weights at run time (rewrites the QP's `P`).
@@ -1165,9 +1317,15 @@ impl GuardCore {
             // through `plan_failed`.
             (Ok(()), None)
         } else {
+            let pd = self.primary_deadlines();
             let deadlines = Deadlines {
-                per_query_ns: secs_to_ns(self.cfg.query_deadline_s),
-                cycle_deadline_ns: t0.saturating_add(secs_to_ns(self.cfg.cycle_deadline_s)),
+                per_query_ns: pd.query_ns(),
+                cycle_deadline_ns: t0.saturating_add(secs_to_ns(pd.cycle_s)),
+            };
+            let bd = self.backup_deadlines();
+            let backup_deadlines = Deadlines {
+                per_query_ns: bd.query_ns(),
+                cycle_deadline_ns: t0.saturating_add(secs_to_ns(bd.cycle_s)),
             };
             let spec = RolloutSpec {
                 params: &self.model,
@@ -1183,6 +1341,7 @@ impl GuardCore {
                 deadlines,
                 cycle_id: self.cycle_id,
             };
+            let primary_time = &mut self.primary_time;
             let primary_res = run_policy(
                 use_,
                 &mut self.rollout,
@@ -1191,9 +1350,15 @@ impl GuardCore {
                 state,
                 &mut *self.primary,
                 clock,
+                &mut |ns, out| primary_time.observe_ns(ns, out),
             );
             let has_backup = self.backup.is_some();
             let backup_res = if self.watchdog.wants_backup(primary_res.is_ok(), has_backup) {
+                let backup_time = &mut self.backup_time;
+                let spec = RolloutSpec {
+                    deadlines: backup_deadlines,
+                    ..spec
+                };
                 self.backup.as_deref_mut().map(|b| {
                     run_policy(
                         use_,
@@ -1203,6 +1368,7 @@ impl GuardCore {
                         state,
                         b,
                         clock,
+                        &mut |ns, out| backup_time.observe_ns(ns, out),
                     )
                 })
             } else {
@@ -1506,6 +1672,7 @@ impl GuardCore {
 
 /// Plan B: the N-step rollout from the shifted state. Passthrough: one query on the raw
 /// measured state (stored as a one-step rollout).
+#[allow(clippy::too_many_arguments)]
 fn run_policy(
     use_: PolicyUse,
     rollout: &mut Rollout,
@@ -1514,11 +1681,12 @@ fn run_policy(
     raw: &VehicleState,
     policy: &mut dyn Policy,
     clock: &dyn Clock,
+    round_trip: &mut dyn FnMut(u64, bool),
 ) -> Result<(), Fault> {
     if use_ == PolicyUse::Rollout {
-        rollout.run(spec, x0, policy, clock)
+        rollout.run_observed(spec, x0, policy, clock, round_trip)
     } else {
-        let a = query_checked(policy, spec.cycle_id, raw, spec, clock)?;
+        let a = query_observed(policy, spec.cycle_id, raw, spec, clock, round_trip)?;
         rollout.set_single(kinematic_from_state(raw), a, spec.params, spec.dt_s);
         Ok(())
     }

@@ -12,6 +12,7 @@
 //!
 //! See `docs/architecture.md` for the module map.
 
+pub mod answer_time;
 pub mod clock;
 pub mod config;
 pub mod core;
@@ -22,6 +23,7 @@ pub mod experiments;
 pub mod identify;
 pub mod influence;
 pub mod live;
+pub mod mcap_export;
 pub mod minimum_risk;
 pub mod mlp_policy;
 pub mod model_monitor;

@@ -109,6 +109,18 @@ impl Rollout {
         policy: &mut dyn Policy,
         clock: &dyn Clock,
     ) -> Result<(), Fault> {
+        self.run_observed(spec, x0, policy, clock, &mut |_, _| {})
+    }
+
+    /// [`Rollout::run`], telling `round_trip` each query's round trip ([`query_observed`]).
+    pub fn run_observed(
+        &mut self,
+        spec: &RolloutSpec<'_>,
+        x0: &KinematicState,
+        policy: &mut dyn Policy,
+        clock: &dyn Clock,
+        round_trip: &mut dyn FnMut(u64, bool),
+    ) -> Result<(), Fault> {
         let n = spec.horizon.min(MAX_HORIZON);
         let dt_ns = secs_to_ns(spec.dt_s);
         self.len = 0;
@@ -117,7 +129,8 @@ impl Rollout {
             let stamp = spec.start_ns.saturating_add(dt_ns.saturating_mul(k as u64));
             let query_state =
                 state_from_kinematic(spec.params, &self.states[k], stamp, spec.measured);
-            let answer = query_checked(policy, spec.cycle_id, &query_state, spec, clock)?;
+            let answer =
+                query_observed(policy, spec.cycle_id, &query_state, spec, clock, round_trip)?;
             self.actions[k] = answer;
             self.states[k + 1] = step_ideal(
                 spec.params,
@@ -182,6 +195,20 @@ pub fn query_checked(
     spec: &RolloutSpec<'_>,
     clock: &dyn Clock,
 ) -> Result<PolicyAnswer, Fault> {
+    query_observed(policy, cycle_id, state, spec, clock, &mut |_, _| {})
+}
+
+/// [`query_checked`], telling `round_trip` the query's round trip on the clock (ns, and whether
+/// it timed out: then the time waited) whenever the policy answered or timed out
+/// ([`crate::answer_time`] learns each policy's bound from them).
+pub fn query_observed(
+    policy: &mut dyn Policy,
+    cycle_id: u64,
+    state: &VehicleState,
+    spec: &RolloutSpec<'_>,
+    clock: &dyn Clock,
+    round_trip: &mut dyn FnMut(u64, bool),
+) -> Result<PolicyAnswer, Fault> {
     let sent = clock.now_ns();
     if sent > spec.deadlines.cycle_deadline_ns {
         return Err(Fault::CycleOverrun);
@@ -189,11 +216,19 @@ pub fn query_checked(
     let deadline = sent
         .saturating_add(spec.deadlines.per_query_ns)
         .min(spec.deadlines.cycle_deadline_ns);
-    let answer = policy
-        .query(cycle_id, state, deadline, clock)
-        .map_err(Fault::Policy)?;
+    let answer = match policy.query(cycle_id, state, deadline, clock) {
+        Ok(a) => a,
+        Err(f) => {
+            if f == PolicyFault::Timeout {
+                round_trip(clock.now_ns().saturating_sub(sent), true);
+            }
+            return Err(Fault::Policy(f));
+        }
+    };
     let received = clock.now_ns();
-    if received > sent.saturating_add(spec.deadlines.per_query_ns) {
+    let timed_out = received > sent.saturating_add(spec.deadlines.per_query_ns);
+    round_trip(received.saturating_sub(sent), timed_out);
+    if timed_out {
         return Err(Fault::Policy(PolicyFault::Timeout));
     }
     if received > spec.deadlines.cycle_deadline_ns {

@@ -61,6 +61,14 @@ pub struct GuardStatus {
     pub tc_estimate_s: f64,
     /// The estimator in use, as its configuration string (e.g. `influence`).
     pub estimator: String,
+    /// The active policy's per-query deadline in force, seconds: derived from its measured
+    /// answer time (`guard::answer_time`), at most the configured `query_deadline_s`.
+    pub query_deadline_s: f64,
+    /// The active policy's cycle deadline in force, seconds (at most `cycle_deadline_s`).
+    pub cycle_deadline_s: f64,
+    /// The learned bound on the active policy's query round trip, seconds; NaN while it is
+    /// still warming up (or adaptive deadlines are off): the configured deadlines apply.
+    pub answer_bound_s: f64,
 }
 
 /// Why a control message could not be encoded or decoded.
@@ -155,6 +163,9 @@ mod tests {
             clamped_commands: 0,
             tc_estimate_s: 0.031,
             estimator: "influence".into(),
+            query_deadline_s: 0.012,
+            cycle_deadline_s: 0.03,
+            answer_bound_s: 0.004,
         };
         for r in [
             ControlReply::Done,

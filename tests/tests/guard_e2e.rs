@@ -85,6 +85,10 @@ query_deadline_s = 0.03
 cycle_deadline_s = 0.06
 stale_state_s = 0.25
 mrm_decel_mps2 = 6.0
+# The configured deadlines are this test's loaded-machine tolerance: keep them as they are
+# (adaptive deadlines are tested on the simulated clock, guard/tests/adaptive_deadlines.rs).
+[guard.adaptive_deadlines]
+enabled = false
 "#,
             domain = d.name(),
             record = record.display()

@@ -156,6 +156,9 @@ fn python_codec_agrees_with_bincode() {
             clamped_commands: 0,
             tc_estimate_s: 0.0312,
             estimator: "influence".into(),
+            query_deadline_s: 0.012,
+            cycle_deadline_s: 0.0251,
+            answer_bound_s: 0.004,
         }),
     ];
     let reply_hex: Vec<String> = replies
@@ -344,6 +347,10 @@ query_deadline_s = 0.05
 cycle_deadline_s = 0.1
 stale_state_s = 0.25
 mrm_decel_mps2 = 6.0
+# The configured deadlines are this test's loaded-machine tolerance: keep them as they are
+# (adaptive deadlines are tested on the simulated clock, guard/tests/adaptive_deadlines.rs).
+[guard.adaptive_deadlines]
+enabled = false
 "#,
             domain = d.name()
         ),

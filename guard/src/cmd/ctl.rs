@@ -235,6 +235,22 @@ pub fn status_table(s: &GuardStatus) -> String {
         ("clamped commands", s.clamped_commands.to_string()),
         ("t_c estimate", format!("{:.2} ms", s.tc_estimate_s * 1e3)),
         ("estimator", s.estimator.clone()),
+        (
+            "query deadline",
+            format!(
+                "{:.2} ms ({})",
+                s.query_deadline_s * 1e3,
+                if s.answer_bound_s.is_finite() {
+                    format!("answer-time bound {:.3} ms", s.answer_bound_s * 1e3)
+                } else {
+                    "configured: answer time not learned yet".into()
+                }
+            ),
+        ),
+        (
+            "cycle deadline",
+            format!("{:.2} ms", s.cycle_deadline_s * 1e3),
+        ),
     ];
     rows.iter().map(|(k, v)| format!("{k:<17} {v}\n")).collect()
 }
@@ -497,6 +513,9 @@ mod tests {
             clamped_commands: 3,
             tc_estimate_s: 0.0312,
             estimator: "influence".into(),
+            query_deadline_s: 0.012,
+            cycle_deadline_s: 0.0251,
+            answer_bound_s: 0.004,
         };
         let t = status_table(&s);
         for needle in [
@@ -504,6 +523,8 @@ mod tests {
             "minimum-risk",
             "31.20 ms",
             "influence",
+            "query deadline    12.00 ms (answer-time bound 4.000 ms)",
+            "cycle deadline    25.10 ms",
         ] {
             assert!(t.contains(needle), "{needle:?} not in\n{t}");
         }

@@ -277,6 +277,9 @@ fn run_config(setup: &Setup, leg: &Leg, domain: &Domain, dir: &Path) -> anyhow::
     g.buffer_history_s = g
         .buffer_history_s
         .max(2.0 * (g.t_a_s + g.stale_state_s + g.cycle_deadline_s));
+    // The demo's deadlines are sized for its emulated computation time just above, and its
+    // measured results (README) were taken with them as they are: no adaptive tightening.
+    g.adaptive_deadlines.enabled = false;
     let mut cfg = RunConfig {
         guard: g,
         ..RunConfig::default()

@@ -1,4 +1,6 @@
-//! `guard replay FILE [--csv OUT] [--json]`: a flight record's summary, and its cycles as CSV.
+//! `guard replay FILE [--csv OUT] [--mcap OUT.mcap [--plant DIR|CSV]] [--json]`: a flight
+//! record's summary, its cycles as CSV, and the record (with the plant's) as MCAP
+//! ([`guard::mcap_export`]).
 //!
 //! A damaged record (frames whose checksum or length prefix is bad) is read as far as it can
 //! be: the summary and the CSV cover every record that checks, a warning names the first bad
@@ -20,6 +22,14 @@ pub struct Args {
     /// Write every cycle as one CSV row to this file (`-` for standard output).
     #[arg(long, value_name = "OUT")]
     pub csv: Option<PathBuf>,
+    /// Write the record as MCAP (one channel per stream, JSON with JSON Schemas, plant time),
+    /// for Foxglove and ROS 2 tooling.
+    #[arg(long, value_name = "OUT.mcap")]
+    pub mcap: Option<PathBuf>,
+    /// With `--mcap`: add the plant's record (`plant --record DIR`: the directory or its
+    /// `plant.csv`) as the channel `/plant/state`.
+    #[arg(long, value_name = "DIR|CSV", requires = "mcap")]
+    pub plant: Option<PathBuf>,
     /// Print the summary as JSON instead of text.
     #[arg(long)]
     pub json: bool,
@@ -82,6 +92,23 @@ fn report(args: Args) -> anyhow::Result<()> {
                 path.display(),
                 replay.records.len()
             )?;
+        }
+    }
+    if let Some(path) = &args.mcap {
+        let plant = args
+            .plant
+            .as_deref()
+            .map(guard::mcap_export::PlantCsv::read)
+            .transpose()?;
+        let written =
+            guard::mcap_export::export_file(path, &replay.header, &replay.records, plant.as_ref())?;
+        if !to_stdout {
+            let counts: Vec<String> = written
+                .messages
+                .iter()
+                .map(|(t, n)| format!("{t} {n}"))
+                .collect();
+            writeln!(out, "wrote {} ({})", path.display(), counts.join(", "))?;
         }
     }
     if let Some(d) = damage {

@@ -218,6 +218,14 @@ pub fn summary_json(s: &RunSummary) -> serde_json::Value {
         "tc_median_s": s.tc_median_s,
         "tc_p99_s": s.tc_p99_s,
         "final_speed_mps": s.final_speed_mps,
+        "primary_answer": {
+            "queries": s.primary_answer.queries,
+            "timeouts": s.primary_answer.timeouts,
+            "max_round_trip_s": s.primary_answer.max_s,
+            "bound_s": s.primary_answer.bound_s,
+            "query_deadline_s": s.primary_answer.query_deadline_s,
+            "cycle_deadline_s": s.primary_answer.cycle_deadline_s,
+        },
         "control_requests": s.control_requests,
         "precompensator": {
             "ticks": s.ticks.ticks,
@@ -249,6 +257,16 @@ fn print_summary(s: &RunSummary) {
         s.clamped_commands,
         s.qp_failures,
         s.overrun_cycles
+    );
+    let a = &s.primary_answer;
+    println!(
+        "  primary's answer time: {} queries, {} timed out, slowest {:.3} ms, bound {:.3} ms; deadlines in force {:.2} ms per query, {:.2} ms per cycle",
+        a.queries,
+        a.timeouts,
+        a.max_s * 1e3,
+        a.bound_s * 1e3,
+        a.query_deadline_s * 1e3,
+        a.cycle_deadline_s * 1e3
     );
     let f = &s.state_faults;
     if f.invalid + f.epoch_changes + f.future + f.implausible + f.stale + s.clock_resyncs > 0 {

@@ -16,6 +16,7 @@
 //! - `SetParameter { key, value }`: `q_ac`, `r_ac` (Eq. 5 weights; numbers) or `delay` (an
 //!   estimator spec; text). Anything else is refused, naming the known keys.
 
+use crate::answer_time::AnswerTime;
 use ipc_schema::service::validate_policy_name;
 use ipc_schema::{ControlReply, ControlRequest, GuardStatus, ParamValue, VehicleState};
 
@@ -64,8 +65,8 @@ pub fn handle(
                 ));
             }
             match checked_candidate(core, connector, &name, state, clock, probes) {
-                Ok(p) => {
-                    let old = core.replace_primary(p);
+                Ok((p, time)) => {
+                    let old = core.replace_primary_timed(p, time);
                     tracing::info!(from = old.name(), to = %name, "policy swapped");
                     done(format!("activate {name:?}: done (was {:?})", old.name()))
                 }
@@ -81,8 +82,8 @@ pub fn handle(
                 return refused(format!("backup {name:?}: it is the active policy"));
             }
             match checked_candidate(core, connector, &name, state, clock, probes) {
-                Ok(p) => {
-                    core.set_backup(Some(p));
+                Ok((p, time)) => {
+                    core.set_backup_timed(Some(p), time);
                     done(format!("backup {name:?}: set"))
                 }
                 Err(why) => refused(format!("backup {name:?}: {why}")),
@@ -116,16 +117,18 @@ fn checked_candidate(
     state: Option<&VehicleState>,
     clock: &dyn Clock,
     probes: u32,
-) -> Result<Box<dyn Policy>, String> {
+) -> Result<(Box<dyn Policy>, AnswerTime), String> {
     validate_policy_name(name).map_err(|e| e.to_string())?;
     let state = state.ok_or("no plant state yet to health-check it on")?;
     let mut candidate = connector.connect(name)?;
     let probes = probes.max(1);
+    // The probes' round trips start the candidate's answer-time bound (guard::answer_time).
+    let mut time = core.new_answer_time();
     for k in 1..=probes {
-        core.check_policy(&mut *candidate, state, clock)
+        core.check_policy_timed(&mut *candidate, state, clock, &mut time)
             .map_err(|f| format!("failed its health check (probe {k} of {probes}): {f}"))?;
     }
-    Ok(candidate)
+    Ok((candidate, time))
 }
 
 /// The core's status.
@@ -133,6 +136,7 @@ pub fn status(core: &GuardCore) -> GuardStatus {
     let shared = core.shared_plan();
     let ticks = shared.stats();
     let late_plans = shared.buffer().late_plans();
+    let d = core.primary_deadlines();
     GuardStatus {
         active_policy: core.primary_name().to_owned(),
         backup_policy: core.backup_name().map(str::to_owned),
@@ -143,6 +147,9 @@ pub fn status(core: &GuardCore) -> GuardStatus {
         clamped_commands: core.counters().plan_clamps + ticks.clamped,
         tc_estimate_s: core.tc_estimate_s(),
         estimator: core.delay_spec().to_owned(),
+        query_deadline_s: d.query_s,
+        cycle_deadline_s: d.cycle_s,
+        answer_bound_s: d.bound_s.unwrap_or(f64::NAN),
     }
 }
 

@@ -125,7 +125,40 @@ pub struct RunSummary {
     pub plant_timeout_s: f64,
     /// Refused plant states, by kind.
     pub state_faults: crate::state_check::StateCheckCounters,
+    /// The primary's answer time and the deadlines in force for it at the end
+    /// ([`crate::answer_time`]).
+    pub primary_answer: AnswerSummary,
     pub record: Option<(std::path::PathBuf, u64)>,
+}
+
+/// A policy's measured answer time and its deadlines (since it became the primary).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AnswerSummary {
+    /// Round trips observed (health probes included).
+    pub queries: u64,
+    /// Of them, timed out.
+    pub timeouts: u64,
+    /// The slowest round trip, s.
+    pub max_s: f64,
+    /// The learned bound, s (NaN while warming up).
+    pub bound_s: f64,
+    pub query_deadline_s: f64,
+    pub cycle_deadline_s: f64,
+}
+
+impl AnswerSummary {
+    pub fn of(core: &GuardCore) -> Self {
+        let t = core.primary_answer_time();
+        let d = core.primary_deadlines();
+        Self {
+            queries: t.observations(),
+            timeouts: t.timeouts(),
+            max_s: t.max_s(),
+            bound_s: d.bound_s.unwrap_or(f64::NAN),
+            query_deadline_s: d.query_s,
+            cycle_deadline_s: d.cycle_s,
+        }
+    }
 }
 
 /// What an observer sees after each cycle.
@@ -567,6 +600,7 @@ impl LiveGuard {
             plant_lost: lost_count,
             plant_timeout_s: self.cfg.run.plant_timeout_s,
             state_faults: self.core.state_check_counters(),
+            primary_answer: AnswerSummary::of(&self.core),
             record,
         })
     }

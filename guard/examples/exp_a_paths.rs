@@ -7,10 +7,10 @@ use std::path::{Path, PathBuf};
 
 use guard::planning::compare_paths;
 use guard::planning::hybrid_astar::{plan, HybridAStarConfig};
+use guard::sim::plots::{write_scene, Line, Outline, Scene};
 use guard::world::exp_a_box;
 use guard::world::geometry::{signed_distance_m, Footprint, Pose2};
 use guard::world::path::{read_path_csv, Polyline};
-use guard::world::plot::{write_scene, Line, Outline};
 use plotters::style::RGBColor;
 
 fn main() -> anyhow::Result<()> {
@@ -88,23 +88,28 @@ fn main() -> anyhow::Result<()> {
             filled: false,
         })
         .collect();
+    let lines = [
+        Line::new(
+            "authors' hybrid A* path (dummypath.pkl)",
+            RGBColor(220, 60, 30),
+            authors.iter().map(|p| (p.x_m, p.y_m)).collect(),
+        ),
+        Line::new(
+            format!("hybrid A* here (clearance {} m)", cfg.clearance_m),
+            RGBColor(30, 90, 200),
+            resampled.iter().map(|p| (p.x_m, p.y_m)).collect(),
+        ),
+    ];
     write_scene(
         &out,
-        "Experiment A: reference paths around the box",
-        &obstacles,
-        &outlines,
-        &[
-            Line {
-                label: "authors' hybrid A* path (dummypath.pkl)".into(),
-                color: RGBColor(220, 60, 30),
-                points: authors.iter().map(|p| (p.x_m, p.y_m)).collect(),
-            },
-            Line {
-                label: format!("hybrid A* here (clearance {} m)", cfg.clearance_m),
-                color: RGBColor(30, 90, 200),
-                points: resampled.iter().map(|p| (p.x_m, p.y_m)).collect(),
-            },
-        ],
+        &Scene {
+            title: "Experiment A: reference paths around the box",
+            obstacles: &obstacles,
+            outlines: &outlines,
+            lines: &lines,
+            crosses: &[],
+            size_px: (1400, 900),
+        },
     )
     .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
     println!("wrote {}", out.display());

@@ -18,7 +18,6 @@ pub mod core;
 pub mod dual_active_set;
 pub mod envelope;
 pub mod estimators;
-pub mod experiments;
 pub mod identify;
 pub mod influence;
 pub mod live;

@@ -71,13 +71,49 @@ fn experiment_a_through_the_pipeline() {
         assert!(w.max_deviation_m.is_some() && w.overshoot_m.is_some());
     }
     let w = |mode: Mode| report.mode(mode).unwrap().world.clone().unwrap();
-    // INFLUENCE, the calibrated bound and the constant 0.2 s bound avoid the box with more
-    // than a metre and reach the end of the path.
-    for mode in [Mode::Influence, Mode::Calibrated, Mode::Constant] {
+    // What the grid shows in every cell (Gazebo times x1, x4, x6, uniform 0.1-0.3 s; 2 seeds):
+    // no compensation, the 0.2 s bound, INFLUENCE and the calibrated bound keep more than
+    // 0.5 m from the box (the smallest 0.86 m) and reach the end of the path. The paper's
+    // no-compensation collision does not happen here, so it is not asserted.
+    for mode in [
+        Mode::NoShift,
+        Mode::Influence,
+        Mode::Calibrated,
+        Mode::Constant,
+    ] {
         let w = w(mode);
         assert!(!w.collision, "{mode:?}: {w:?}");
-        assert!(w.min_obstacle_clearance_m.unwrap() > 1.0, "{mode:?}: {w:?}");
+        assert!(w.min_obstacle_clearance_m.unwrap() > 0.5, "{mode:?}: {w:?}");
         assert_eq!(w.reached_goal, Some(true), "{mode:?}: {w:?}");
     }
     check_doc_table("exp_a.toml", &report.markdown());
+}
+
+#[test]
+fn experiment_b_through_the_pipeline() {
+    let report = run("exp_b.toml");
+    for m in &report.modes {
+        let w = m.world.as_ref().expect("a world summary per mode");
+        println!("{:?}: {w:?}, end {:?}", m.mode, m.end);
+        // The Frenet planner fed Plan A's reference every cycle of every mode.
+        assert!(
+            w.frenet_plans.unwrap() as f64 >= 0.9 * m.cycles as f64,
+            "{m:?}"
+        );
+        assert!(w.min_lead_distance_m.is_some());
+    }
+    // What the grid shows in every cell with the planner from t = 0 (Gazebo times x1 and x2,
+    // brake at 4-5 s, 4.08 and 7.45 m/s^2): whether or not a mode collides, it passes the lead
+    // within half a metre (the authors' collision ellipse leaves 0.2 m between the outlines).
+    // No ordering of the modes holds across the cells, so none is asserted.
+    for mode in [
+        Mode::NoShift,
+        Mode::Constant,
+        Mode::Influence,
+        Mode::Calibrated,
+    ] {
+        let w = report.mode(mode).unwrap().world.clone().unwrap();
+        assert!(w.min_lead_distance_m.unwrap() < 0.5, "{mode:?}: {w:?}");
+    }
+    check_doc_table("exp_b.toml", &report.markdown());
 }

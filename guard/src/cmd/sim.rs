@@ -75,7 +75,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !args.no_files {
         let mut files = report::write_csv(&args.out, &rep, &runs)?;
         super::register_plot_font()?;
-        files.extend(plots::write_plots(&args.out, &setup.track, &runs)?);
+        files.extend(if setup.world.is_some() {
+            plots::write_world_plots(&args.out, &setup, &runs)?
+        } else {
+            plots::write_plots(&args.out, &setup.track, &runs)?
+        });
         rep.files = files;
     }
     if args.json {

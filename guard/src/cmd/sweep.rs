@@ -49,6 +49,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
+    } else if args.markdown && report.has_world() {
+        print!("{}", report.collisions_markdown());
     } else if args.markdown {
         print!("{}", report.summary_markdown());
         println!();
@@ -67,6 +69,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         print!("{}", report.lateral_error_markdown());
         println!();
         print!("{}", report.cells_markdown());
+        if report.has_world() {
+            println!("Collisions with the world's obstacles or lead:\n");
+            print!("{}", report.collisions_markdown());
+        }
     }
     Ok(())
 }

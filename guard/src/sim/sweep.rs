@@ -247,6 +247,12 @@ pub struct RunOutcome {
     pub laps: u32,
     pub end: EndReason,
     pub max_lateral_error_m: f64,
+    /// With a `[world]`: whether the outline touched an obstacle or the lead, and the
+    /// smallest signed distance to either (m).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub collision: Option<bool>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_clearance_m: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -256,6 +262,14 @@ pub struct CellResult {
 }
 
 impl CellResult {
+    /// Runs of `mode` that collided (over the seeds; `[world]` scenarios).
+    pub fn collisions(&self, mode: Mode) -> usize {
+        self.runs
+            .iter()
+            .filter(|r| r.mode == mode && r.collision == Some(true))
+            .count()
+    }
+
     /// Successful runs of `mode` (over the seeds).
     pub fn successes(&self, mode: Mode) -> usize {
         self.runs
@@ -275,6 +289,11 @@ impl GroupResult {
     /// Successful cell runs (cells times seeds) of `mode`.
     pub fn successes(&self, mode: Mode) -> usize {
         self.cells.iter().map(|c| c.successes(mode)).sum()
+    }
+
+    /// Collided cell runs of `mode`.
+    pub fn collisions(&self, mode: Mode) -> usize {
+        self.cells.iter().map(|c| c.collisions(mode)).sum()
     }
 
     /// Mean of the max lateral error over the successful runs of `mode` (`None`: none).
@@ -357,6 +376,73 @@ impl SweepReport {
                 .map(|&m| self.total_successes(m))
                 .collect(),
         );
+        out
+    }
+
+    /// Whether the runs had a `[world]` (collisions are counted).
+    pub fn has_world(&self) -> bool {
+        self.groups
+            .iter()
+            .flat_map(|g| &g.cells)
+            .flat_map(|c| &c.runs)
+            .any(|r| r.collision.is_some())
+    }
+
+    /// `[world]` sweeps: per group and overall, collided runs out of all, per mode; then per
+    /// cell, collisions out of the seeds and the smallest clearance over them (Markdown).
+    pub fn collisions_markdown(&self) -> String {
+        let mut out = String::new();
+        let header = |out: &mut String, first: &str| {
+            let _ = write!(out, "| {first} | runs |");
+            for m in &self.modes {
+                let _ = write!(out, " {m} |");
+            }
+            out.push_str("\n| --- | ---: |");
+            for _ in &self.modes {
+                out.push_str(" ---: |");
+            }
+            out.push('\n');
+        };
+        header(&mut out, "group");
+        for g in &self.groups {
+            let n = self.group_runs(g);
+            let _ = write!(out, "| {} | {n} |", g.name);
+            for &m in &self.modes {
+                let _ = write!(out, " {} |", g.collisions(m));
+            }
+            out.push('\n');
+        }
+        let _ = write!(out, "| **all** | {} |", self.total_runs());
+        for &m in &self.modes {
+            let c: usize = self.groups.iter().map(|g| g.collisions(m)).sum();
+            let _ = write!(
+                out,
+                " {c} ({:.0}%) |",
+                100.0 * c as f64 / self.total_runs().max(1) as f64
+            );
+        }
+        out.push_str("\n\n");
+        let _ = writeln!(
+            out,
+            "Per cell: collisions out of {} seeds, and the smallest clearance (m) over them.\n",
+            self.seeds.len()
+        );
+        header(&mut out, "cell");
+        for g in &self.groups {
+            for c in &g.cells {
+                let _ = write!(out, "| `{}` | {} |", c.label, self.seeds.len());
+                for &m in &self.modes {
+                    let min = c
+                        .runs
+                        .iter()
+                        .filter(|r| r.mode == m)
+                        .filter_map(|r| r.min_clearance_m)
+                        .fold(f64::INFINITY, f64::min);
+                    let _ = write!(out, " {} ({min:.2}) |", c.collisions(m));
+                }
+                out.push('\n');
+            }
+        }
         out
     }
 
@@ -463,6 +549,13 @@ pub fn run_sweep(grid: &Grid, progress: &(dyn Fn() + Sync)) -> Result<SweepRepor
                     laps: s.laps,
                     end: s.end,
                     max_lateral_error_m: s.max_lateral_error_m,
+                    collision: s.world.as_ref().map(|w| w.collision),
+                    min_clearance_m: s.world.as_ref().and_then(|w| {
+                        match (w.min_obstacle_clearance_m, w.min_lead_distance_m) {
+                            (Some(a), Some(b)) => Some(a.min(b)),
+                            (a, b) => a.or(b),
+                        }
+                    }),
                 },
                 warnings,
             ))

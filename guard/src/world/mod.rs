@@ -13,7 +13,6 @@
 pub mod geometry;
 pub mod lead;
 pub mod path;
-pub mod plot;
 
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};

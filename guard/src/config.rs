@@ -46,8 +46,10 @@ impl Default for IpcConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolicySection {
-    /// The policy planned with at start-up.
-    pub primary: String,
+    /// The policy planned with at start-up (default `mlp`; none with `guard.plan = "a"`, which
+    /// asks no policy).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub primary: Option<String>,
     /// The fallback policy (none: the minimum-risk manoeuvre).
     pub backup: Option<String>,
     /// Queries a swap candidate must answer in time with valid values before it is activated.
@@ -56,10 +58,20 @@ pub struct PolicySection {
     pub wait_for_primary_s: f64,
 }
 
+/// `policy.primary` when the file does not name one.
+pub const DEFAULT_PRIMARY: &str = "mlp";
+
+impl PolicySection {
+    /// The primary policy's name (`policy.primary`, default [`DEFAULT_PRIMARY`]).
+    pub fn primary_name(&self) -> &str {
+        self.primary.as_deref().unwrap_or(DEFAULT_PRIMARY)
+    }
+}
+
 impl Default for PolicySection {
     fn default() -> Self {
         Self {
-            primary: "mlp".into(),
+            primary: None,
             backup: None,
             health_probes: 3,
             wait_for_primary_s: 10.0,
@@ -212,19 +224,26 @@ fn derive_braking(guard: &mut GuardConfig, table: Option<&toml::Table>) {
 }
 
 impl RunConfig {
-    /// Reads and validates a file.
+    /// Reads and validates a file. A relative `guard.plan_a.reference_csv` is taken
+    /// relative to the file's directory.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
             path: path.to_owned(),
             source,
         })?;
-        Self::from_toml_str(&text).map_err(|e| match e {
+        let mut cfg = Self::from_toml_str(&text).map_err(|e| match e {
             ConfigError::Toml { source, .. } => ConfigError::Toml {
                 path: path.to_owned(),
                 source,
             },
             e => e,
-        })
+        })?;
+        if let (Some(csv), Some(dir)) = (&cfg.guard.plan_a.reference_csv, path.parent()) {
+            if csv.is_relative() {
+                cfg.guard.plan_a.reference_csv = Some(dir.join(csv));
+            }
+        }
+        Ok(cfg)
     }
 
     /// Parses and validates TOML text.
@@ -278,11 +297,29 @@ impl RunConfig {
             .map_err(|e| guard_err(e, &self.guard))?;
         self.domain()?;
         self.wake()?;
-        validate_policy_name(&self.policy.primary)
-            .map_err(|e| field_err("policy.primary", &self.policy.primary, e.to_string()))?;
+        if self.guard.plan == core::PlanMode::PlanA {
+            // Plan A is the controller: no policy process, a reference path of its own.
+            let no_policy = "guard.plan = \"a\" asks no policy (the tube MPC drives); remove it or use plan = \"b\"";
+            if let Some(p) = &self.policy.primary {
+                return Err(field_err("policy.primary", p, no_policy));
+            }
+            if let Some(b) = &self.policy.backup {
+                return Err(field_err("policy.backup", b, no_policy));
+            }
+            if !self.guard.plan_a.has_reference() {
+                return Err(field_err(
+                    "guard.plan_a.reference_track",
+                    "(none)",
+                    "guard.plan = \"a\" in guard run needs a reference path: set guard.plan_a.reference_track (a bundled track's centre line, e.g. \"rounded_rectangle\") or guard.plan_a.reference_csv (x_m,y_m per line)",
+                ));
+            }
+        }
+        let primary = self.policy.primary_name();
+        validate_policy_name(primary)
+            .map_err(|e| field_err("policy.primary", primary, e.to_string()))?;
         if let Some(b) = &self.policy.backup {
             validate_policy_name(b).map_err(|e| field_err("policy.backup", b, e.to_string()))?;
-            if *b == self.policy.primary {
+            if b == primary {
                 return Err(field_err(
                     "policy.backup",
                     b,
@@ -380,7 +417,46 @@ mod tests {
         let mut want = RunConfig::default();
         want.ipc.domain = cfg.ipc.domain.clone();
         want.recorder.path = cfg.recorder.path.clone();
+        // It names the default primary, which the defaults leave implicit (plan = "a" has none).
+        assert_eq!(cfg.policy.primary.as_deref(), Some(DEFAULT_PRIMARY));
+        want.policy.primary = cfg.policy.primary.clone();
         assert_eq!(cfg, want);
+    }
+
+    /// `plan = "a"` asks no policy and needs a reference path; an inconsistent file is refused
+    /// with the key named.
+    #[test]
+    fn plan_a_refuses_policies_and_needs_a_reference_path() {
+        let a = "[guard]\nplan = \"a\"\n";
+        let with_track = format!("{a}[guard.plan_a]\nreference_track = \"rounded_rectangle\"\n");
+        let cfg = RunConfig::from_toml_str(&with_track).unwrap();
+        assert_eq!(cfg.guard.plan, core::PlanMode::PlanA);
+        assert!(cfg.policy.primary.is_none());
+        let csv = RunConfig::from_toml_str(&format!(
+            "{a}[guard.plan_a]\nreference_csv = \"path.csv\"\n"
+        ))
+        .unwrap();
+        assert!(csv.guard.plan_a.reference_csv.is_some());
+        for (text, key) in [
+            (a.to_string(), "guard.plan_a.reference_track"),
+            (
+                format!("[policy]\nprimary = \"mlp\"\n{with_track}"),
+                "policy.primary",
+            ),
+            (
+                format!("[policy]\nbackup = \"mlp\"\n{with_track}"),
+                "policy.backup",
+            ),
+            (
+                format!("{a}[guard.plan_a]\nreference_track = \"nowhere\"\n"),
+                "reference_track",
+            ),
+        ] {
+            let e = err(&text);
+            assert!(e.contains(key), "{text:?}: {e}");
+        }
+        // A Plan-B file still defaults its primary.
+        assert_eq!(RunConfig::default().policy.primary_name(), "mlp");
     }
 
     /// The live default braking is the friction's, not a fixed 6 m/s^2 (issue 9): derived from

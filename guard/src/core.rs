@@ -861,6 +861,17 @@ impl GuardCore {
         std::mem::replace(&mut self.primary, policy)
     }
 
+    /// The controlled stop at the end of a live run, if the planner does it itself
+    /// ([`Planner::begin_stop`]: Plan A brakes along its reference); `false` otherwise.
+    pub fn begin_planner_stop(&mut self, decel_mps2: f64) -> bool {
+        self.planner.begin_stop(decel_mps2)
+    }
+
+    /// The configured planner's mode.
+    pub fn plan_mode(&self) -> PlanMode {
+        self.planner.mode()
+    }
+
     /// Sets or clears the backup policy; returns the old one.
     pub fn set_backup(&mut self, backup: Option<Box<dyn Policy>>) -> Option<Box<dyn Policy>> {
         std::mem::replace(&mut self.backup, backup)

@@ -172,6 +172,13 @@ pub trait Planner: Send {
     /// then the minimum-risk manoeuvre). `out.qp` may be set on an error too (telemetry).
     fn plan(&mut self, input: &PlanInput<'_>, out: &mut NominalPlan) -> Result<(), Fault>;
 
+    /// The controlled stop at the end of a live run: brake at `decel_mps2` along the plan's
+    /// own path. `true` if the planner does it itself (Plan A); `false`: the caller brakes
+    /// through the policies' answers (Plan B, passthrough).
+    fn begin_stop(&mut self, _decel_mps2: f64) -> bool {
+        false
+    }
+
     /// New Eq. (5) parameters (run-time weight changes); planners without that QP ignore them.
     fn set_qp_params(&mut self, _params: QpParams) -> Result<(), QpError> {
         Ok(())

@@ -84,6 +84,36 @@ fn config_errors_name_the_key_and_the_line() {
     let o = guard(&["run", "--config", cfg.to_str().unwrap(), "--plan", "c"]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--plan"), "{}", stderr(&o));
+    // Plan A asks no policy and needs a reference path (issue 11): an inconsistent file or
+    // override names the key.
+    for (args, needle) in [
+        (&["--plan", "a"][..], "guard.plan_a.reference_track"),
+        (&["--plan", "a", "--primary", "mlp"][..], "policy.primary"),
+    ] {
+        let mut all = vec!["run", "--config", cfg.to_str().unwrap()];
+        all.extend_from_slice(args);
+        let o = guard(&all);
+        assert!(!o.status.success(), "{args:?} accepted");
+        assert!(stderr(&o).contains(needle), "{args:?}: {}", stderr(&o));
+    }
+    let a = s.file(
+        "a.toml",
+        "[policy]\nbackup = \"pp\"\n[guard]\nplan = \"a\"\n[guard.plan_a]\nreference_track = \"rounded_rectangle\"\n",
+    );
+    let o = guard(&["run", "--config", a.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("policy.backup"), "{}", stderr(&o));
+    let missing = s.file(
+        "missing.toml",
+        "[guard]\nplan = \"a\"\n[guard.plan_a]\nreference_csv = \"no_such_path.csv\"\n[run]\nwait_for_plant_s = 0.1\n",
+    );
+    let o = guard(&["run", "--config", missing.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("reference_csv") && e.contains("no_such_path.csv"),
+        "{e}"
+    );
 }
 
 #[test]

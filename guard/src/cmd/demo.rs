@@ -283,7 +283,7 @@ fn run_config(setup: &Setup, leg: &Leg, domain: &Domain, dir: &Path) -> anyhow::
     };
     cfg.ipc.domain = domain.to_string();
     cfg.ipc.wake = "event".into();
-    cfg.policy.primary = "mlp".into();
+    cfg.policy.primary = Some("mlp".into());
     cfg.run.duration_s = setup.duration_s;
     cfg.run.wait_for_plant_s = 30.0;
     cfg.run.brake_on_exit_s = 20.0;

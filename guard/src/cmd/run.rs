@@ -38,8 +38,8 @@ pub struct Args {
     /// Override `guard.delay` (e.g. influence, constant:0.2, none).
     #[arg(long, value_name = "SPEC")]
     pub delay: Option<String>,
-    /// Override `guard.plan` (b or passthrough).
-    #[arg(long, value_name = "b|passthrough")]
+    /// Override `guard.plan` (b, passthrough, or a: the tube MPC, no policy process).
+    #[arg(long, value_name = "b|passthrough|a")]
     pub plan: Option<String>,
     /// A status line on stderr every this many seconds (0: none).
     #[arg(long, value_name = "S", default_value_t = 1.0)]
@@ -56,7 +56,7 @@ pub fn load_config(args: &Args) -> anyhow::Result<RunConfig> {
         cfg.ipc.domain = d.clone();
     }
     if let Some(p) = &args.primary {
-        cfg.policy.primary = p.clone();
+        cfg.policy.primary = Some(p.clone());
     }
     if let Some(b) = &args.backup {
         cfg.policy.backup = Some(b.clone());
@@ -74,7 +74,8 @@ pub fn load_config(args: &Args) -> anyhow::Result<RunConfig> {
         cfg.guard.plan = match p.as_str() {
             "b" => guard::core::PlanMode::PlanB,
             "passthrough" => guard::core::PlanMode::Passthrough,
-            other => anyhow::bail!("--plan {other:?}: use \"b\" or \"passthrough\""),
+            "a" => guard::core::PlanMode::PlanA,
+            other => anyhow::bail!("--plan {other:?}: use \"b\", \"passthrough\" or \"a\""),
         };
     }
     cfg.validate()
@@ -110,7 +111,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     eprintln!(
         "guard: domain {}, primary {:?}, backup {:?}, plan {:?}, delay {}, dt {} s, N {}",
         cfg.ipc.domain,
-        cfg.policy.primary,
+        if cfg.guard.plan == guard::core::PlanMode::PlanA {
+            "none (plan a)"
+        } else {
+            cfg.policy.primary_name()
+        },
         cfg.policy.backup,
         cfg.guard.plan,
         cfg.guard.delay,

@@ -20,7 +20,7 @@ use ipc_schema::service::validate_policy_name;
 use ipc_schema::{ControlReply, ControlRequest, GuardStatus, ParamValue, VehicleState};
 
 use crate::clock::Clock;
-use crate::core::GuardCore;
+use crate::core::{GuardCore, PlanMode};
 use crate::policy::Policy;
 
 /// Opens a policy by name (live: an IPC client; tests: in-process policies).
@@ -49,6 +49,26 @@ pub fn handle(
     clock: &dyn Clock,
     probes: u32,
 ) -> Outcome {
+    if core.plan_mode() == PlanMode::PlanA {
+        // The tube MPC is the controller: there is no policy to swap and no Eq. (5) to weigh.
+        let what = match &request {
+            ControlRequest::ActivatePolicy { name } => Some(format!("activate {name:?}")),
+            ControlRequest::SetBackupPolicy { name: Some(name) } => {
+                Some(format!("backup {name:?}"))
+            }
+            ControlRequest::SetParameter { key, .. }
+                if matches!(key.strip_prefix("plan_b.").unwrap_or(key), "q_ac" | "r_ac") =>
+            {
+                Some(format!("parameter {key}"))
+            }
+            _ => None,
+        };
+        if let Some(what) = what {
+            return refused(format!(
+                "{what}: plan = \"a\" asks no policy (the tube MPC drives)"
+            ));
+        }
+    }
     match request {
         ControlRequest::GetStatus => Outcome {
             reply: ControlReply::Status(status(core)),

@@ -51,7 +51,9 @@ use super::policy_client::IpcPolicy;
 use super::ports;
 use crate::clock::{Clock, MonotonicClock};
 use crate::config::{ConfigError, OnPlantLost, RunConfig};
-use crate::core::{CycleReport, GuardCore};
+use crate::core::{CycleReport, GuardCore, PlanMode};
+use crate::plan_a::planner::PlanA;
+use crate::planner::NoPolicy;
 use crate::policy::Policy;
 use crate::precompensator::{
     self, PrecompensatorHandle, SinkError, SpawnError, TickStats, TickTiming,
@@ -81,6 +83,8 @@ pub enum LiveError {
     Interrupted,
     #[error(transparent)]
     Recorder(#[from] RecorderError),
+    #[error("plan A: {0}")]
+    PlanA(#[from] crate::plan_a::planner::PlanASetupError),
 }
 
 /// Why a run ended.
@@ -172,6 +176,11 @@ impl LiveGuard {
     /// early (with an error) if `stop` is set while waiting.
     pub fn start(cfg: RunConfig, stop: &AtomicBool) -> Result<Self, LiveError> {
         cfg.validate()?;
+        // Plan A's reference, obstacles and tube table first: a bad path fails before any IPC.
+        let plan_a = match cfg.guard.plan {
+            PlanMode::PlanA => Some(PlanA::from_config(&cfg.guard, None, None)?),
+            _ => None,
+        };
         let domain = cfg.domain()?;
         let wake = cfg.wake()?;
         let report = ports::with_node(&domain, |n| n.cleanup_dead_nodes())?;
@@ -201,12 +210,22 @@ impl LiveGuard {
             domain: domain.clone(),
             wake,
         };
-        let primary = IpcPolicy::connect(&domain, &cfg.policy.primary, wake)?;
-        let backup = match &cfg.policy.backup {
-            Some(b) => Some(Box::new(IpcPolicy::connect(&domain, b, wake)?) as Box<dyn Policy>),
-            None => None,
+        let core = if let Some(planner) = plan_a {
+            // The tube MPC is the controller: no policy process (the config refuses one).
+            GuardCore::with_planner(
+                cfg.guard.clone(),
+                Box::new(planner),
+                Box::new(NoPolicy),
+                None,
+            )?
+        } else {
+            let primary = IpcPolicy::connect(&domain, cfg.policy.primary_name(), wake)?;
+            let backup = match &cfg.policy.backup {
+                Some(b) => Some(Box::new(IpcPolicy::connect(&domain, b, wake)?) as Box<dyn Policy>),
+                None => None,
+            };
+            GuardCore::new(cfg.guard.clone(), Box::new(primary), backup)?
         };
-        let core = GuardCore::new(cfg.guard.clone(), Box::new(primary), backup)?;
         // Samples ahead of the clock by more than the core's future tolerance are not used,
         // and samples as far behind as a stale state are followed after one window.
         let clock = PlantClock::with_tolerances(
@@ -258,7 +277,9 @@ impl LiveGuard {
             latest: first,
             resyncs: 0,
         };
-        guard.wait_for_primary(stop)?;
+        if guard.core.plan_mode() != PlanMode::PlanA {
+            guard.wait_for_primary(stop)?;
+        }
 
         drop(release_claim);
         let domain = guard.domain.clone();
@@ -286,7 +307,7 @@ impl LiveGuard {
             let state = self.latest;
             match self.probe_primary(&state) {
                 Ok(()) => {
-                    tracing::info!(policy = %self.cfg.policy.primary, "primary answers");
+                    tracing::info!(policy = %self.cfg.policy.primary_name(), "primary answers");
                     return Ok(());
                 }
                 Err(f) => last_fault = Some(f),
@@ -297,7 +318,7 @@ impl LiveGuard {
             return Err(LiveError::Interrupted);
         }
         tracing::warn!(
-            policy = %self.cfg.policy.primary,
+            policy = %self.cfg.policy.primary_name(),
             fault = last_fault.as_deref().unwrap_or("none"),
             "primary did not answer at start-up; planning anyway (the watchdog falls back)"
         );
@@ -307,7 +328,7 @@ impl LiveGuard {
     /// One health query of the primary through a fresh client (the core's own client is used
     /// for planning only).
     fn probe_primary(&mut self, state: &VehicleState) -> Result<(), String> {
-        let mut p = self.connector.connect(&self.cfg.policy.primary)?;
+        let mut p = self.connector.connect(self.cfg.policy.primary_name())?;
         self.core
             .check_policy(&mut *p, state, &self.clock)
             .map(|_| ())
@@ -616,6 +637,13 @@ impl LiveGuard {
     /// policy still sends the watchdog to the minimum-risk manoeuvre (which brakes as well).
     fn begin_stop(&mut self, event: &mut Option<String>) {
         let decel = self.cfg.guard.safe_brake_mps2();
+        if self.core.begin_planner_stop(decel) {
+            // Plan A: the MPC brakes along its reference path.
+            let e = format!("stopping: braking at {decel} m/s^2 along the reference path");
+            tracing::info!("{e}");
+            *event = Some(e);
+            return;
+        }
         let old = self
             .core
             .replace_primary(Box::new(StoppingPolicy::placeholder()));

@@ -22,17 +22,20 @@
 //! minimum-risk manoeuvre, as for a failed Plan-B QP. The MPC allocates (nalgebra vectors,
 //! clarabel's set-up per solve); it is not on the no-allocation path of Plan B.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use nalgebra::{DVector, Vector2};
 use plant::kinematic::{KinematicParams, KinematicState};
+use plant::track::Track;
 use serde::{Deserialize, Serialize};
 
 use super::iris::{grow_region, inflate, IrisOptions};
 use super::linear_model::{state_of, NX};
 use super::mpc::{solve, Linearisation, MpcParams, MpcSolution, Tightening};
 use super::polygon::{ConvexPolygon, HalfPlane};
-use super::reference::{ObstacleSource, ReferencePath, ReferenceProvider, SpeedProfile};
+use super::reference::{
+    ObstacleSource, ReferencePath, ReferenceProvider, SpeedProfile, StaticObstacles,
+};
 use super::tube::{TubeParams, TubeTable};
 use super::zonotope::Zonotope;
 use crate::clock::secs_to_ns;
@@ -50,8 +53,10 @@ type Trajectory = (Vec<DVector<f64>>, Vec<DVector<f64>>);
 ///
 /// ```toml
 /// [plan_a]
-/// reference_csv = "path.csv"   # x_m,y_m per line; default: the track's centre line
+/// reference_csv = "path.csv"   # x_m,y_m per line (relative to the scenario's or config's directory)
 /// reference_closed = false     # the CSV path is a loop
+/// reference_track = "rounded_rectangle"  # or a bundled track's centre line; `guard sim`
+///                              # defaults to the scenario's track, `guard run` needs one of the two
 /// speed_mps = 8.0              # reference cruise speed
 /// lateral_accel_mps2 = 3.0     # reference speed in curves: v^2 |kappa| <= this
 /// q_position = 5.0             # Eq. (2) weights (authors: 5 on position, 10 on speed, 1 on inputs)
@@ -68,6 +73,7 @@ type Trajectory = (Vec<DVector<f64>>, Vec<DVector<f64>>);
 /// region_half_size_m = 40.0    # IRIS bounding box around the seed
 /// linearisation = "trajectory" # or "current_state" (the authors' LTI per cycle)
 /// feedback = true              # slots carry x_bar and K: u = u_bar + K (x - x_bar)
+/// tube_min_speed_mps = 5.0     # below: the nominal MPC without the tube (start-up, stops)
 /// obstacles = [[[22.0, -18.0], [32.0, -18.0], [32.0, -10.0], [22.0, -10.0]]]  # convex, world frame
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -76,6 +82,10 @@ pub struct PlanAConfig {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reference_csv: Option<PathBuf>,
     pub reference_closed: bool,
+    /// A bundled track (`plant::track::Track::builtin`) whose centre line is the reference
+    /// (used when `reference_csv` is not set).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference_track: Option<String>,
     pub speed_mps: f64,
     pub lateral_accel_mps2: f64,
     pub q_position: f64,
@@ -92,6 +102,10 @@ pub struct PlanAConfig {
     pub region_half_size_m: f64,
     pub linearisation: LinearisationConfig,
     pub feedback: bool,
+    /// Below this start speed the MPC plans without the tube (untightened, no ancillary
+    /// feedback): at low speed the LQR gain is so large that `U ⊖ K Z` is empty (docs/plan_a.md,
+    /// "Departures"), so a car could never start from a standstill.
+    pub tube_min_speed_mps: f64,
     pub obstacles: Vec<Vec<[f64; 2]>>,
 }
 
@@ -108,6 +122,7 @@ impl Default for PlanAConfig {
         Self {
             reference_csv: None,
             reference_closed: false,
+            reference_track: None,
             speed_mps: 8.0,
             lateral_accel_mps2: 3.0,
             q_position: 5.0,
@@ -124,6 +139,7 @@ impl Default for PlanAConfig {
             region_half_size_m: 40.0,
             linearisation: LinearisationConfig::Trajectory,
             feedback: true,
+            tube_min_speed_mps: 5.0,
             obstacles: Vec::new(),
         }
     }
@@ -153,6 +169,7 @@ pub const PLAN_A_RANGES: &[Param] = &[
     real("plan_a.w_steering_rad", Range::above(0.0, 0.5)),
     real("plan_a.car_radius_m", Range::closed(0.0, 10.0)),
     real("plan_a.region_half_size_m", Range::closed(5.0, 1000.0)),
+    real("plan_a.tube_min_speed_mps", Range::closed(0.0, 60.0)),
     real("plan_a.obstacle_coordinate_m", Range::closed(-1e7, 1e7)),
 ];
 
@@ -190,6 +207,7 @@ impl PlanAConfig {
                 ("plan_a.w_steering_rad", self.w_steering_rad),
                 ("plan_a.car_radius_m", self.car_radius_m),
                 ("plan_a.region_half_size_m", self.region_half_size_m),
+                ("plan_a.tube_min_speed_mps", self.tube_min_speed_mps),
             ],
         )?;
         for o in &self.obstacles {
@@ -200,6 +218,17 @@ impl PlanAConfig {
             }
         }
         self.obstacle_polygons()?;
+        if let Some(name) = &self.reference_track {
+            if !Track::builtin_names().contains(&name.as_str()) {
+                return Err(PlanASetupError::Field {
+                    field: "reference_track",
+                    why: format!(
+                        "{name:?} is not a bundled track (known: {})",
+                        Track::builtin_names().join(", ")
+                    ),
+                });
+            }
+        }
         if horizon > super::mpc::MAX_HORIZON {
             return Err(PlanASetupError::Field {
                 field: "horizon",
@@ -229,6 +258,59 @@ impl PlanAConfig {
                     })
             })
             .collect()
+    }
+
+    /// Whether a reference path is configured (`reference_csv` or `reference_track`).
+    pub fn has_reference(&self) -> bool {
+        self.reference_csv.is_some() || self.reference_track.is_some()
+    }
+
+    /// The reference path: `reference_csv` (a relative path is taken relative to `base_dir`,
+    /// if given), else the centre line of `reference_track`, else of `default_track` (the
+    /// scenario's track in `guard sim`). Errors name the field.
+    pub fn reference_path(
+        &self,
+        guard: &GuardConfig,
+        base_dir: Option<&Path>,
+        default_track: Option<&Track>,
+    ) -> Result<ReferencePath, PlanASetupError> {
+        let profile = self.speed_profile(guard);
+        if let Some(p) = &self.reference_csv {
+            let path = match base_dir {
+                Some(dir) if p.is_relative() => dir.join(p),
+                _ => p.clone(),
+            };
+            return ReferencePath::from_csv(&path, self.reference_closed, profile).map_err(|e| {
+                PlanASetupError::Field {
+                    field: "reference_csv",
+                    why: e.to_string(),
+                }
+            });
+        }
+        let named;
+        let track = match (&self.reference_track, default_track) {
+            (Some(name), _) => {
+                named = Track::builtin(name).map_err(|e| PlanASetupError::Field {
+                    field: "reference_track",
+                    why: e.to_string(),
+                })?;
+                &named
+            }
+            (None, Some(t)) => t,
+            (None, None) => {
+                return Err(PlanASetupError::Field {
+                    field: "reference_track",
+                    why: "plan = \"a\" needs a reference path: set guard.plan_a.reference_csv \
+                          (x_m,y_m per line) or guard.plan_a.reference_track (a bundled track, \
+                          e.g. \"rounded_rectangle\")"
+                        .into(),
+                })
+            }
+        };
+        ReferencePath::from_track(track, profile).map_err(|e| PlanASetupError::Field {
+            field: "reference_track",
+            why: e.to_string(),
+        })
     }
 
     /// The reference speed profile (braking and acceleration from the guard's limits, at most
@@ -263,6 +345,11 @@ pub struct PlanA {
     last_s_m: Option<f64>,
     scratch: Vec<ConvexPolygon>,
     region_log: Option<RegionLog>,
+    /// The controlled stop ([`Planner::begin_stop`]): the deceleration of the reference speed.
+    stop_decel_mps2: Option<f64>,
+    /// The reference's acceleration up to the speed profile, m/s^2.
+    ref_accel_mps2: f64,
+    tube_min_speed_mps: f64,
     /// Solves, failures, IRIS regions (diagnostics).
     pub stats: PlanAStats,
 }
@@ -325,6 +412,8 @@ pub struct PlanAStats {
     pub failures: u64,
     pub regions: u64,
     pub warm_starts: u64,
+    /// Plans made without the tube (start speed below `tube_min_speed_mps`).
+    pub untubed: u64,
 }
 
 impl PlanA {
@@ -410,6 +499,9 @@ impl PlanA {
             last_s_m: None,
             scratch: Vec::new(),
             region_log: None,
+            stop_decel_mps2: None,
+            ref_accel_mps2: c.speed_profile(guard).accel_mps2,
+            tube_min_speed_mps: c.tube_min_speed_mps,
             stats: PlanAStats::default(),
         })
     }
@@ -423,6 +515,47 @@ impl PlanA {
     /// Keeps the IRIS regions `log` asks for.
     pub fn set_region_log(&mut self, log: RegionLog) {
         self.region_log = Some(log);
+    }
+
+    /// Plan A from `guard.plan_a` alone: the reference of [`PlanAConfig::reference_path`]
+    /// and the configured (static) obstacles; `guard run` builds it so.
+    pub fn from_config(
+        guard: &GuardConfig,
+        base_dir: Option<&Path>,
+        default_track: Option<&Track>,
+    ) -> Result<Self, PlanASetupError> {
+        let c = &guard.plan_a;
+        c.validate(guard.horizon)?;
+        let reference = c.reference_path(guard, base_dir, default_track)?;
+        let obstacles = c.obstacle_polygons()?;
+        Self::new(guard, reference, Box::new(StaticObstacles(obstacles)))
+    }
+
+    /// The reference states `r_0..r_N` from arc length `s0_m`, positions spaced by their
+    /// speed: the path's speed profile, reached from the start speed `v_0` at the profile's
+    /// acceleration (`min(v_path, v_0 + a k dt)`: a car below the profile, e.g. at a standstill,
+    /// is not asked to be where a car at the profile's speed would be); during a controlled
+    /// stop `max(0, v_0 - a_stop k dt)` instead, so the reference stands where it reaches zero.
+    fn reference_states(&self, s0_m: f64, x0: &KinematicState) -> Vec<DVector<f64>> {
+        let (n, dt) = (self.mpc.horizon, self.mpc.dt_s);
+        let kin = self.kin;
+        let steer = |k: f64| (k * kin.wheelbase_m / kin.c_r).atan();
+        let mut out = Vec::with_capacity(n + 1);
+        let (mut s, mut yaw_prev) = (s0_m, x0.yaw_rad);
+        let v0 = x0.v_mps.max(0.0);
+        for k in 0..=n {
+            let (x, y, h, kappa, v_path) = self.reference.sample(s);
+            let t = k as f64 * dt;
+            let v = match self.stop_decel_mps2 {
+                Some(decel) => v_path.min((v0 - decel * t).max(0.0)),
+                None => v_path.min(v0 + self.ref_accel_mps2 * t),
+            };
+            let yaw = yaw_prev + plant::track::wrap_angle_rad(h - yaw_prev);
+            yaw_prev = yaw;
+            out.push(DVector::from_vec(vec![x, y, yaw, v, steer(kappa)]));
+            s += v * dt;
+        }
+        out
     }
 
     pub fn reference(&self) -> &ReferencePath {
@@ -496,6 +629,11 @@ impl Planner for PlanA {
         SlotTiming::Shifted
     }
 
+    fn begin_stop(&mut self, decel_mps2: f64) -> bool {
+        self.stop_decel_mps2 = Some(decel_mps2.abs().max(0.1));
+        true
+    }
+
     fn plan(&mut self, input: &PlanInput<'_>, out: &mut NominalPlan) -> Result<(), Fault> {
         let n = self.mpc.horizon;
         let x0s = *input.x0;
@@ -516,8 +654,7 @@ impl Planner for PlanA {
                     .reference
                     .project(x0s.x_m, x0s.y_m, self.last_s_m, 30.0);
                 self.last_s_m = Some(s0);
-                self.reference
-                    .reference_states(s0, n, self.mpc.dt_s, x0s.yaw_rad, steering, 1.0)
+                self.reference_states(s0, &x0s)
             }
         };
         if reference.len() != n + 1 || reference.iter().any(|r| r.iter().any(|v| !v.is_finite())) {
@@ -525,10 +662,27 @@ impl Planner for PlanA {
         }
         // 2. Tube at the start state: inputs and speed tightened by support values.
         let (yaw, v, d) = (x0s.yaw_rad, x0s.v_mps, x0s.delta_a_rad);
-        let (u_up, u_down) = self.table.cell_input_support(v, d);
+        // Below the tube's speed range: the nominal MPC, untightened, without feedback.
+        let tubed = v >= self.tube_min_speed_mps;
+        if !tubed {
+            self.stats.untubed += 1;
+        }
+        let (u_up, u_down) = if tubed {
+            self.table.cell_input_support(v, d)
+        } else {
+            ([0.0; 2], [0.0; 2])
+        };
         let e_v = DVector::from_vec(vec![0.0, 0.0, 0.0, 1.0, 0.0]);
-        let v_up = self.table.cell_support(yaw, v, d, &e_v);
-        let v_down = self.table.cell_support(yaw, v, d, &(-e_v));
+        let v_up = if tubed {
+            self.table.cell_support(yaw, v, d, &e_v)
+        } else {
+            0.0
+        };
+        // The lower speed bound v >= 0 is not tightened (departure, docs/plan_a.md): it is no
+        // safety constraint (a car slower than planned is no hazard, the plant does not
+        // reverse), and `v >= h_Z(-e_v)` (about 1 m/s) would make every start from a
+        // standstill and every controlled stop infeasible.
+        let v_down = 0.0;
         // 3. Free region among the obstacles at the first slot.
         self.scratch.clear();
         self.obstacles
@@ -548,6 +702,9 @@ impl Planner for PlanA {
                 .planes
                 .iter()
                 .map(|p| {
+                    if !tubed {
+                        return 0.0;
+                    }
                     self.table.cell_support(
                         yaw,
                         v,
@@ -644,7 +801,7 @@ impl Planner for PlanA {
                     .max(states[k + 1].v_mps.abs())
                     .max(measured_speed),
             };
-            if self.feedback {
+            if self.feedback && tubed {
                 let x = &states[k];
                 let g = self.table.gain_at(x.yaw_rad, x.v_mps, x.delta_a_rad);
                 let mut gain = [[0.0; 5]; 2];
@@ -670,5 +827,117 @@ impl Planner for PlanA {
         out.set_path(&states, end_kappa);
         self.previous = Some((input.first_slot_ns, sol));
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_schema::VehicleState;
+
+    /// The Prius limits of `guard/config/plan_a_track.toml` on `rounded_rectangle`.
+    fn prius_config() -> GuardConfig {
+        let mut g = GuardConfig {
+            plan: PlanMode::PlanA,
+            dt_s: 0.1,
+            horizon: 20,
+            t_a_s: 0.02,
+            steering_max_rad: 0.6,
+            steering_rate_max_radps: 1.5,
+            accel_min_mps2: -8.0,
+            accel_max_mps2: 3.0,
+            ..GuardConfig::default()
+        };
+        g.model.wheelbase_m = 2.7;
+        g.plan_a.reference_track = Some("rounded_rectangle".into());
+        g
+    }
+
+    /// Plans once from the track's start at speed `v`: the plan's nominal speeds and whether
+    /// its slots carry the tube feedback.
+    fn plan_from(planner: &mut PlanA, v: f64) -> (Vec<f64>, bool) {
+        let (x, y, yaw) = Track::builtin("rounded_rectangle").unwrap().point_at(0.0);
+        let x0 = KinematicState {
+            x_m: x,
+            y_m: y,
+            yaw_rad: yaw,
+            v_mps: v,
+            delta_a_rad: 0.0,
+        };
+        let measured = VehicleState {
+            x_m: x,
+            y_m: y,
+            yaw_rad: yaw,
+            speed_mps: v,
+            ..VehicleState::default()
+        };
+        let kin = prius_config().model.params();
+        let input = PlanInput {
+            model: &kin,
+            dt_s: 0.1,
+            horizon: 20,
+            measured: &measured,
+            x0: &x0,
+            started_ns: 0,
+            x0_ns: 60_000_000,
+            first_slot_ns: 40_000_000,
+            tc_hat_s: 0.04,
+            td_hat_s: 0.06,
+            first_steering_range_rad: None,
+            rollout: None,
+        };
+        let mut out = NominalPlan::default();
+        planner.plan(&input, &mut out).expect("a plan");
+        assert_eq!(out.len, 20);
+        let speeds = out.path().iter().map(|s| s.v_mps).collect();
+        (speeds, out.feedback[0].is_some())
+    }
+
+    /// Why Plan A has a tube speed floor: with the p99 W and the authors' LQR weights the
+    /// steering tube `K Z` at 1 m/s is wider than the Prius's whole steering range, while from
+    /// 5 m/s on the tightened range is non-empty in every cell.
+    #[test]
+    fn the_steering_tube_empties_u_at_low_speed_and_leaves_room_from_the_floor_on() {
+        let g = prius_config();
+        let p = PlanA::from_config(&g, None, None).unwrap();
+        for v in [1.0, 2.5, 5.0, 7.5, 10.0, 15.0] {
+            let (up, down) = p.table().cell_input_support(v, 0.0);
+            let room = 2.0 * g.steering_max_rad - up[1] - down[1];
+            println!(
+                "v {v:5.1} m/s: K Z steering support +{:.3}/-{:.3} rad, room {room:.3} rad",
+                up[1], down[1]
+            );
+            if v >= g.plan_a.tube_min_speed_mps {
+                for d in [-0.3, 0.0, 0.3] {
+                    let (up, down) = p.table().cell_input_support(v, d);
+                    assert!(
+                        2.0 * g.steering_max_rad - up[1] - down[1] > 0.1,
+                        "v {v} delta {d}"
+                    );
+                }
+            }
+        }
+        let (up, down) = p.table().cell_input_support(1.0, 0.0);
+        assert!(up[1] + down[1] > 2.0 * g.steering_max_rad);
+    }
+
+    /// From a standstill (below the floor) Plan A plans nominally and accelerates; at speed
+    /// its slots carry the tube's feedback; a controlled stop plans down to zero speed.
+    #[test]
+    fn plan_a_starts_from_a_standstill_and_stops_under_control() {
+        let g = prius_config();
+        let mut p = PlanA::from_config(&g, None, None).unwrap();
+        let (v, tubed) = plan_from(&mut p, 0.0);
+        assert!(!tubed);
+        assert!(v[20] > 1.0, "no acceleration from rest: {v:?}");
+        assert_eq!(p.stats.untubed, 1);
+        let mut p = PlanA::from_config(&g, None, None).unwrap();
+        let (v, tubed) = plan_from(&mut p, 8.0);
+        assert!(tubed);
+        assert!(v[20] > 6.0, "{v:?}");
+        assert!(p.begin_stop(8.0));
+        let (v, _) = plan_from(&mut p, 8.0);
+        assert!(v[20] < 0.5, "the stop plan does not stop: {v:?}");
+        assert!(v.iter().all(|x| *x >= -1e-6), "{v:?}");
     }
 }

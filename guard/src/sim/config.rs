@@ -434,21 +434,16 @@ impl SimSetup {
     }
 
     /// Plan A's reference path: `[guard.plan_a] reference_csv` (relative to the scenario's
-    /// directory) or else the track's centre line.
+    /// directory), else `reference_track`'s centre line, else the scenario track's.
     pub fn plan_a_reference(&self) -> Result<ReferencePath, SimError> {
-        let pa = &self.guard.plan_a;
-        let profile = pa.speed_profile(&self.guard);
-        match &pa.reference_csv {
-            Some(p) => {
-                let path = match &self.scenario.base_dir {
-                    Some(dir) if p.is_relative() => dir.join(p),
-                    _ => p.clone(),
-                };
-                ReferencePath::from_csv(&path, pa.reference_closed, profile)
-            }
-            None => ReferencePath::from_track(&self.track, profile),
-        }
-        .map_err(|e| field("guard.plan_a.reference_csv", e.to_string()))
+        self.guard
+            .plan_a
+            .reference_path(
+                &self.guard,
+                self.scenario.base_dir.as_deref(),
+                Some(&self.track),
+            )
+            .map_err(|e| field("guard.plan_a", e.to_string()))
     }
 
     /// The Plan-A planner of a guarded mode's configuration `cfg` (reference from

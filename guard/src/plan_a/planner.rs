@@ -73,7 +73,7 @@ type Trajectory = (Vec<DVector<f64>>, Vec<DVector<f64>>);
 /// region_half_size_m = 40.0    # IRIS bounding box around the seed
 /// linearisation = "trajectory" # or "current_state" (the authors' LTI per cycle)
 /// feedback = true              # slots carry x_bar and K: u = u_bar + K (x - x_bar)
-/// tube_min_speed_mps = 5.0     # below: the nominal MPC without the tube (start-up, stops)
+/// tube_min_speed_mps = 0.0     # below: the nominal MPC without the tube (start-up, stops)
 /// obstacles = [[[22.0, -18.0], [32.0, -18.0], [32.0, -10.0], [22.0, -10.0]]]  # convex, world frame
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -103,8 +103,10 @@ pub struct PlanAConfig {
     pub linearisation: LinearisationConfig,
     pub feedback: bool,
     /// Below this start speed the MPC plans without the tube (untightened, no ancillary
-    /// feedback): at low speed the LQR gain is so large that `U ⊖ K Z` is empty (docs/plan_a.md,
-    /// "Departures"), so a car could never start from a standstill.
+    /// feedback; default 0: always with the tube). With the p99 W of the bundled Prius the LQR
+    /// gain at low speed is so large that `U ⊖ K Z` is empty (docs/plan_a.md, "Departures"), so
+    /// without a floor (5 m/s in `guard/config/plan_a_track.toml`) a car could never start
+    /// from a standstill.
     pub tube_min_speed_mps: f64,
     pub obstacles: Vec<Vec<[f64; 2]>>,
 }
@@ -139,7 +141,7 @@ impl Default for PlanAConfig {
             region_half_size_m: 40.0,
             linearisation: LinearisationConfig::Trajectory,
             feedback: true,
-            tube_min_speed_mps: 5.0,
+            tube_min_speed_mps: 0.0,
             obstacles: Vec::new(),
         }
     }
@@ -347,8 +349,6 @@ pub struct PlanA {
     region_log: Option<RegionLog>,
     /// The controlled stop ([`Planner::begin_stop`]): the deceleration of the reference speed.
     stop_decel_mps2: Option<f64>,
-    /// The reference's acceleration up to the speed profile, m/s^2.
-    ref_accel_mps2: f64,
     tube_min_speed_mps: f64,
     /// Solves, failures, IRIS regions (diagnostics).
     pub stats: PlanAStats,
@@ -500,7 +500,6 @@ impl PlanA {
             scratch: Vec::new(),
             region_log: None,
             stop_decel_mps2: None,
-            ref_accel_mps2: c.speed_profile(guard).accel_mps2,
             tube_min_speed_mps: c.tube_min_speed_mps,
             stats: PlanAStats::default(),
         })
@@ -531,25 +530,25 @@ impl PlanA {
         Self::new(guard, reference, Box::new(StaticObstacles(obstacles)))
     }
 
-    /// The reference states `r_0..r_N` from arc length `s0_m`, positions spaced by their
-    /// speed: the path's speed profile, reached from the start speed `v_0` at the profile's
-    /// acceleration (`min(v_path, v_0 + a k dt)`: a car below the profile, e.g. at a standstill,
-    /// is not asked to be where a car at the profile's speed would be); during a controlled
-    /// stop `max(0, v_0 - a_stop k dt)` instead, so the reference stands where it reaches zero.
+    /// The reference states `r_0..r_N` from arc length `s0_m`: the path's speed profile
+    /// ([`ReferencePath::reference_states`]); during a controlled stop the speed
+    /// `min(v_path, max(0, v_0 - a_stop k dt))`, positions spaced by it, so the reference
+    /// stands where it reaches zero.
     fn reference_states(&self, s0_m: f64, x0: &KinematicState) -> Vec<DVector<f64>> {
         let (n, dt) = (self.mpc.horizon, self.mpc.dt_s);
         let kin = self.kin;
         let steer = |k: f64| (k * kin.wheelbase_m / kin.c_r).atan();
+        let Some(decel) = self.stop_decel_mps2 else {
+            return self
+                .reference
+                .reference_states(s0_m, n, dt, x0.yaw_rad, steer, 1.0);
+        };
         let mut out = Vec::with_capacity(n + 1);
         let (mut s, mut yaw_prev) = (s0_m, x0.yaw_rad);
         let v0 = x0.v_mps.max(0.0);
         for k in 0..=n {
             let (x, y, h, kappa, v_path) = self.reference.sample(s);
-            let t = k as f64 * dt;
-            let v = match self.stop_decel_mps2 {
-                Some(decel) => v_path.min((v0 - decel * t).max(0.0)),
-                None => v_path.min(v0 + self.ref_accel_mps2 * t),
-            };
+            let v = v_path.min((v0 - decel * k as f64 * dt).max(0.0));
             let yaw = yaw_prev + plant::track::wrap_angle_rad(h - yaw_prev);
             yaw_prev = yaw;
             out.push(DVector::from_vec(vec![x, y, yaw, v, steer(kappa)]));
@@ -678,11 +677,14 @@ impl Planner for PlanA {
         } else {
             0.0
         };
-        // The lower speed bound v >= 0 is not tightened (departure, docs/plan_a.md): it is no
-        // safety constraint (a car slower than planned is no hazard, the plant does not
-        // reverse), and `v >= h_Z(-e_v)` (about 1 m/s) would make every start from a
-        // standstill and every controlled stop infeasible.
-        let v_down = 0.0;
+        // During a controlled stop the lower speed bound v >= 0 is not tightened (departure,
+        // docs/plan_a.md): `v >= h_Z(-e_v)` would keep the nominal from stopping, and a car
+        // slower than planned is no hazard (the plant does not reverse).
+        let v_down = if tubed && self.stop_decel_mps2.is_none() {
+            self.table.cell_support(yaw, v, d, &(-e_v))
+        } else {
+            0.0
+        };
         // 3. Free region among the obstacles at the first slot.
         self.scratch.clear();
         self.obstacles
@@ -850,6 +852,7 @@ mod tests {
         };
         g.model.wheelbase_m = 2.7;
         g.plan_a.reference_track = Some("rounded_rectangle".into());
+        g.plan_a.tube_min_speed_mps = 5.0;
         g
     }
 

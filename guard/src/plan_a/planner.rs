@@ -662,7 +662,8 @@ impl Planner for PlanA {
         // 2. Tube at the start state: inputs and speed tightened by support values.
         let (yaw, v, d) = (x0s.yaw_rad, x0s.v_mps, x0s.delta_a_rad);
         // Below the tube's speed range: the nominal MPC, untightened, without feedback.
-        let tubed = v >= self.tube_min_speed_mps;
+        // (A floor of 0 is off: a measured speed of -0.01 m/s at standstill keeps the tube.)
+        let tubed = self.tube_min_speed_mps <= 0.0 || v >= self.tube_min_speed_mps;
         if !tubed {
             self.stats.untubed += 1;
         }
